@@ -1,0 +1,233 @@
+"""``int2planner generate``: SUMO runs -> scenario windows -> a dataset folder.
+
+The work is split into *runs* (one SUMO simulation each, its own seed and, for generated
+networks, its own network variant). Each run is one unit of the dataset writer: it lands as one
+shard, atomically, so an interrupted ``generate`` resumes by skipping the runs already written.
+How many scenarios each run contributes is fixed by the arguments alone, so the content does
+not depend on ``--workers``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import math
+import shutil
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from int2planner.errors import InputError
+from int2planner.scenario.containers import MapData, Scenario
+from int2planner.sources.sumo import demand, network
+from int2planner.sources.sumo.recorder import DT, record_run, sumo_options
+from int2planner.sources.sumo.windows import WindowBuilder, WindowSpec, candidate_windows
+from int2planner.store import DatasetWriter
+
+HORIZONS_S = (8, 15)
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Settings of a generated dataset (``workers`` changes speed, never content)."""
+
+    network: str = "grid"
+    seed: int = 0
+    scenarios: int = 200
+    horizon_s: int = 8
+    workers: int = 1
+    grid_size: int = 5
+    warmup_s: float = 90.0
+    record_s: float = 120.0
+    max_per_run: int = 300
+    density_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.scenarios < 1:
+            raise InputError(f"--scenarios {self.scenarios}: must be at least 1")
+        if self.horizon_s not in HORIZONS_S:
+            raise InputError(f"--horizon-s {self.horizon_s}: must be 8 or 15")
+        if self.workers < 1:
+            raise InputError(f"--workers {self.workers}: must be at least 1")
+        if self.grid_size < 2:
+            raise InputError(f"--grid-size {self.grid_size}: must be at least 2")
+        if self.network_path is None and self.network not in network.NETWORK_KINDS:
+            raise InputError(
+                f"--network {self.network}: unknown network kind, expected one of "
+                f"{', '.join(network.NETWORK_KINDS)} or a path to a .net.xml file"
+            )
+        if self.network_path is not None:
+            network.check_network_file(self.network_path)
+
+    @property
+    def network_path(self) -> Path | None:
+        if self.network in network.NETWORK_KINDS:
+            return None
+        return Path(self.network)
+
+    @property
+    def spec(self) -> WindowSpec:
+        future = round(self.horizon_s / DT)
+        # closed-loop windows start on a 2 s grid, where restart states are saved
+        stride = 20 if self.horizon_s == 15 else 10
+        return WindowSpec(future_steps=future, stride_steps=stride)
+
+    def settings(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("workers")
+        if self.network_path is not None:
+            d["network"] = str(self.network_path.resolve())
+            d["network_sha256"] = network.file_digest(self.network_path)
+        return d
+
+
+@dataclass
+class RunResult:
+    unit: str
+    map: MapData
+    net_xml_gz: bytes
+    scenarios: list[Scenario]
+    splits: list[str]
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+def _map_id(config: GenerateConfig, run: int) -> str:
+    if config.network_path is None:
+        return f"{config.network}-s{config.seed}-r{run:03d}"
+    digest = network.file_digest(config.network_path)[:8]
+    name = config.network_path.name.split(".")[0]
+    return f"{name}-{digest}"
+
+
+def run_unit(config: GenerateConfig, run: int, quota: int) -> RunResult:
+    """One SUMO run: network, demand, simulation, and up to ``quota`` scenario windows."""
+    stats: dict[str, float] = {}
+    t_start = time.perf_counter()
+    run_seed = config.seed * 1000 + run
+    with tempfile.TemporaryDirectory(prefix="int2planner-run-") as tmp:
+        folder = Path(tmp)
+        if config.network_path is None:
+            net_path = network.generate_network(
+                config.network, run_seed, folder / "net.net.xml", config.grid_size
+            )
+        else:
+            net_path = folder / config.network_path.name
+            shutil.copyfile(config.network_path, net_path)
+        map_id = _map_id(config, run)
+        net = network.read_network(net_path, map_id)
+        files = demand.write_trips(
+            net_path, folder, run_seed, config.warmup_s + config.record_s, config.density_scale
+        )
+        stats["setup_s"] = time.perf_counter() - t_start
+        spec = config.spec
+        save_steps = None
+        if config.horizon_s == 15:
+            save_steps = set(range(0, round(config.record_s / DT), spec.stride_steps))
+        t_sim = time.perf_counter()
+        rec = record_run(net_path, files, net, run_seed, config.warmup_s, config.record_s, save_steps)
+        stats["sim_s"] = time.perf_counter() - t_sim
+        stats["agents"] = float(len(rec.ids))
+        net_bytes = net_path.read_bytes()
+    t_build = time.perf_counter()
+    candidates = candidate_windows(rec, net, spec)
+    rng = np.random.default_rng([config.seed, run, 3])
+    order = rng.permutation(len(candidates))
+    run_tag = map_id if config.network_path is None else f"{map_id}-r{run:03d}"
+    builder = WindowBuilder(rec, net, spec, source="sumo", run_tag=run_tag)
+    scenarios: list[Scenario] = []
+    splits: list[str] = []
+    for k in order:
+        if len(scenarios) >= quota:
+            break
+        row, start = (int(x) for x in candidates[k])
+        s = builder.build(row, start)
+        if s is None:
+            continue
+        scenarios.append(s)
+        splits.append(builder.split_of(row))
+    stats["build_s"] = time.perf_counter() - t_build
+    stats["candidates"] = float(len(candidates))
+    return RunResult(
+        unit=f"run{run:03d}",
+        map=net.map,
+        net_xml_gz=gzip.compress(net_bytes, mtime=0),
+        scenarios=scenarios,
+        splits=splits,
+        stats=stats,
+    )
+
+
+def _run_unit_star(args: tuple[GenerateConfig, int, int]) -> RunResult:
+    return run_unit(*args)
+
+
+def plan_quotas(total: int, max_per_run: int, first_run: int) -> list[tuple[int, int]]:
+    """(run index, quota) pairs sharing ``total`` scenarios evenly over the fewest runs."""
+    runs = max(1, math.ceil(total / max_per_run))
+    base, extra = divmod(total, runs)
+    return [(first_run + i, base + (1 if i < extra else 0)) for i in range(runs)]
+
+
+def generate_dataset(
+    config: GenerateConfig, out: Path, overwrite: bool = False, progress: bool = True
+) -> dict[str, Any]:
+    """Generate (or resume) a dataset in ``out``; returns the final manifest."""
+    from tqdm import tqdm
+
+    settings = config.settings()
+    writer = DatasetWriter(out, source="sumo", settings=settings, overwrite=overwrite)
+    done = {r.unit: r.scenarios for r in writer.shards}
+    bar = tqdm(total=config.scenarios, unit="scn", disable=not progress, initial=writer.num_scenarios)
+    next_run = 0
+    attempts = 0
+    t0 = time.perf_counter()
+    ctx = get_context("spawn")
+    pool = ProcessPoolExecutor(config.workers, mp_context=ctx) if config.workers > 1 else None
+    try:
+        while True:
+            have = sum(done.values())
+            if have >= config.scenarios:
+                break
+            attempts += 1
+            if attempts > 50:
+                raise InputError(
+                    f"--network {config.network}: gives too few scenario windows "
+                    f"({have} of {config.scenarios} after {next_run} runs)"
+                )
+            # quotas over the runs not yet planned; already-written runs keep what they gave
+            plan = plan_quotas(config.scenarios - have, config.max_per_run, next_run)
+            next_run = plan[-1][0] + 1
+            todo = [(config, run, quota) for run, quota in plan if f"run{run:03d}" not in done]
+            results = pool.map(_run_unit_star, todo) if pool else map(_run_unit_star, todo)
+            for res in results:
+                if res.scenarios:
+                    writer.add_map(res.map, {".net.xml.gz": res.net_xml_gz})
+                writer.write_shard(res.scenarios, res.splits, res.unit)
+                done[res.unit] = len(res.scenarios)
+                bar.update(len(res.scenarios))
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    wall = time.perf_counter() - t0
+    return writer.finish(
+        extra={
+            "sumo": {"version": _sumo_version(), "options": sumo_options(None), "dt": DT},
+            "window": asdict(config.spec),
+            "generation": {"wall_s": round(wall, 2)},
+        }
+    )
+
+
+def _sumo_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("eclipse-sumo")
+    except Exception:  # pragma: no cover - metadata missing in odd installs
+        return "unknown"

@@ -1,0 +1,294 @@
+"""One SUMO run through libsumo (in-process), recorded at 10 Hz into flat arrays.
+
+libsumo allows one simulation per process; parallel runs use processes (see ``generate``).
+Subscriptions return every agent's variables in one call per step, which is ~25x faster than
+TraCI's per-vehicle getters over a socket.
+"""
+
+from __future__ import annotations
+
+import gzip
+import re
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from int2planner.scenario.types import AgentState, AgentType, TrafficLightState
+from int2planner.sources.sumo import tools
+from int2planner.sources.sumo.network import NetworkInfo
+
+DT = 0.1
+VCLASS_TO_TYPE = {
+    "passenger": AgentType.CAR,
+    "taxi": AgentType.CAR,
+    "private": AgentType.CAR,
+    "evehicle": AgentType.CAR,
+    "emergency": AgentType.CAR,
+    "bus": AgentType.BUS,
+    "coach": AgentType.BUS,
+    "truck": AgentType.TRUCK,
+    "trailer": AgentType.TRUCK,
+    "delivery": AgentType.TRUCK,
+    "bicycle": AgentType.CYCLIST,
+    "moped": AgentType.TRICYCLE,
+    "motorcycle": AgentType.TRICYCLE,
+    "pedestrian": AgentType.PEDESTRIAN,
+}
+TL_CODES = {
+    "G": TrafficLightState.GREEN,
+    "g": TrafficLightState.GREEN,
+    "y": TrafficLightState.YELLOW,
+    "Y": TrafficLightState.YELLOW,
+    "u": TrafficLightState.YELLOW,
+    "r": TrafficLightState.RED,
+    "R": TrafficLightState.RED,
+    "s": TrafficLightState.RED,
+}
+_GENERATED_COMMENT = re.compile(rb"<!-- generated on .*?-->", re.DOTALL)
+
+
+def sumo_options(seed: int | None) -> list[str]:
+    """SUMO options shared by recording and closed-loop restarts (they must agree)."""
+    seeded = [] if seed is None else ["--seed", str(seed)]
+    return [
+        *seeded,
+        "--step-length",
+        f"{DT}",
+        "--lateral-resolution",
+        "0.8",  # sublane model: continuous lane changes
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--time-to-teleport",
+        "300",
+        "--ignore-route-errors",
+        "true",
+        "--max-depart-delay",
+        "30",
+        "--device.rerouting.probability",
+        "0",
+        "--collision.action",
+        "warn",
+        "--pedestrian.model",
+        "striping",
+    ]
+
+
+def compress_state(xml: bytes) -> bytes:
+    """gzip a saved SUMO state deterministically (no timestamps)."""
+    return gzip.compress(_GENERATED_COMMENT.sub(b"", xml), compresslevel=6, mtime=0)
+
+
+@dataclass
+class Recording:
+    """All agents of one run over ``T`` recorded steps.
+
+    ``states`` (A, T, S) float64 box centres/heading/velocity, ``valid`` (A, T), ``lane`` (A, T)
+    int32 map lane index (-1 off-lane or pedestrian), per-agent ids/types/sizes/routes (edge ids),
+    traffic lights ``tl_lanes`` (M,) lane indices with ``tl_states`` (M, T), and gzip'd SUMO
+    states at the steps asked for.
+    """
+
+    ids: list[str]
+    types: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    routes: list[tuple[str, ...]]
+    states: np.ndarray
+    valid: np.ndarray
+    lane: np.ndarray
+    tl_lanes: np.ndarray
+    tl_states: np.ndarray
+    saved_states: dict[int, bytes] = field(default_factory=dict)
+    begin_s: float = 0.0
+
+
+class _Growable:
+    def __init__(self, steps: int, cap: int = 512):
+        self.steps = steps
+        self.states = np.zeros((cap, steps, len(AgentState)), np.float64)
+        self.valid = np.zeros((cap, steps), bool)
+        self.lane = np.full((cap, steps), -1, np.int32)
+
+    def ensure(self, rows: int) -> None:
+        cap = len(self.valid)
+        if rows <= cap:
+            return
+        new = max(rows, cap * 2)
+        pad = new - cap
+        self.states = np.concatenate([self.states, np.zeros((pad, *self.states.shape[1:]))])
+        self.valid = np.concatenate([self.valid, np.zeros((pad, self.steps), bool)])
+        self.lane = np.concatenate([self.lane, np.full((pad, self.steps), -1, np.int32)])
+
+
+def record_run(
+    net_path: Path,
+    route_files: list[Path],
+    net: NetworkInfo,
+    seed: int,
+    warmup_s: float,
+    record_s: float,
+    save_state_steps: set[int] | None = None,
+) -> Recording:
+    """Run SUMO for ``warmup_s`` + ``record_s`` seconds; record the last ``record_s`` at 10 Hz."""
+    import libsumo as ls
+    from libsumo import constants as tc
+
+    additional = [str(f) for f in route_files if f.name.endswith(".add.xml")]
+    routes = [str(f) for f in route_files if not f.name.endswith(".add.xml")]
+    end_s = warmup_s + record_s + 1.0
+    cmd = [tools.binary("sumo"), "-n", str(net_path), "--begin", "0", "--end", f"{end_s:.1f}"]
+    if additional:
+        cmd += ["--additional-files", ",".join(additional)]
+    if routes:
+        cmd += ["-r", ",".join(routes)]
+    ls.start([*cmd, *sumo_options(seed)])
+    try:
+        return _record(ls, tc, net, warmup_s, record_s, save_state_steps or set())
+    finally:
+        ls.close()
+
+
+def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_steps: set[int]) -> Recording:
+    veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SPEED_LAT, tc.VAR_LANE_ID]
+    per_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
+    steps = round(record_s / DT)
+    buf = _Growable(steps)
+    row_of: dict[str, int] = {}
+    ids: list[str] = []
+    types: list[int] = []
+    lengths: list[float] = []
+    widths: list[float] = []
+    routes: list[tuple[str, ...]] = []
+    lane_index = net.lane_index
+
+    # traffic lights: per controlled link, the map lane whose state it gives (the connector, or the
+    # crossing for pedestrian links)
+    tl_plan: list[tuple[str, np.ndarray, np.ndarray]] = []
+    tl_rows: dict[int, int] = {}
+    for tls in ls.trafficlight.getIDList():
+        link_idx, rows = [], []
+        for k, links in enumerate(ls.trafficlight.getControlledLinks(tls)):
+            for _in_lane, out_lane, via in links:
+                lane = lane_index.get(via) if via else lane_index.get(out_lane)
+                if lane is None:
+                    continue
+                row = tl_rows.setdefault(lane, len(tl_rows))
+                link_idx.append(k)
+                rows.append(row)
+        if rows:
+            tl_plan.append((tls, np.array(link_idx), np.array(rows)))
+    tl_states = np.zeros((len(tl_rows), steps), np.int8)
+    tl_lanes = np.array(list(tl_rows), np.int32)
+    code_table = np.zeros(256, np.int8)
+    for ch, code in TL_CODES.items():
+        code_table[ord(ch)] = code
+
+    def subscribe_new() -> None:
+        for v in ls.simulation.getDepartedIDList():
+            ls.vehicle.subscribe(v, veh_vars)
+        for p in ls.simulation.getDepartedPersonIDList():
+            ls.person.subscribe(p, per_vars)
+
+    def register(aid: str, person: bool) -> int:
+        row = len(ids)
+        row_of[aid] = row
+        ids.append(aid)
+        if person:
+            types.append(AgentType.PEDESTRIAN)
+            lengths.append(ls.person.getLength(aid))
+            widths.append(ls.person.getWidth(aid))
+            routes.append(())
+        else:
+            types.append(VCLASS_TO_TYPE.get(ls.vehicle.getVehicleClass(aid), AgentType.CAR))
+            lengths.append(ls.vehicle.getLength(aid))
+            widths.append(ls.vehicle.getWidth(aid))
+            routes.append(tuple(ls.vehicle.getRoute(aid)))
+        buf.ensure(len(ids))
+        return row
+
+    warm_steps = round(warmup_s / DT)
+    for _ in range(warm_steps):
+        ls.simulationStep()
+        subscribe_new()
+    begin_s = ls.simulation.getTime()
+    saved: dict[int, bytes] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        state_path = str(Path(tmp) / "state.xml")
+        for k in range(steps):
+            if k in save_steps:
+                # the state before this step's move: restarting from it and stepping once
+                # reproduces step k
+                ls.simulation.saveState(state_path)
+                saved[k] = compress_state(Path(state_path).read_bytes())
+            ls.simulationStep()
+            subscribe_new()
+            for person, results in (
+                (False, ls.vehicle.getAllSubscriptionResults()),
+                (True, ls.person.getAllSubscriptionResults()),
+            ):
+                if not results:
+                    continue
+                rows = np.empty(len(results), np.int64)
+                vals = np.empty((len(results), 5))
+                lanes = np.full(len(results), -1, np.int32)
+                for j, (aid, r) in enumerate(results.items()):
+                    row = row_of.get(aid)
+                    if row is None:
+                        row = register(aid, person)
+                    rows[j] = row
+                    pos = r[tc.VAR_POSITION]
+                    vals[j, 0] = pos[0]
+                    vals[j, 1] = pos[1]
+                    vals[j, 2] = r[tc.VAR_ANGLE]
+                    vals[j, 3] = r[tc.VAR_SPEED]
+                    if not person:
+                        vals[j, 4] = r[tc.VAR_SPEED_LAT]
+                        lanes[j] = lane_index.get(r[tc.VAR_LANE_ID], -1)
+                    else:
+                        vals[j, 4] = 0.0
+                heading = np.radians(90.0 - vals[:, 2])
+                cos, sin = np.cos(heading), np.sin(heading)
+                half = 0.5 * np.asarray(lengths)[rows]
+                st = buf.states[rows, k]
+                st[:, AgentState.X] = vals[:, 0] - half * cos  # SUMO positions are the front bumper
+                st[:, AgentState.Y] = vals[:, 1] - half * sin
+                st[:, AgentState.HEADING] = np.angle(np.exp(1j * heading))
+                st[:, AgentState.VX] = vals[:, 3] * cos - vals[:, 4] * sin
+                st[:, AgentState.VY] = vals[:, 3] * sin + vals[:, 4] * cos
+                buf.states[rows, k] = st
+                buf.valid[rows, k] = True
+                buf.lane[rows, k] = lanes
+            for tls, link_idx, rows in tl_plan:
+                code = np.frombuffer(ls.trafficlight.getRedYellowGreenState(tls).encode(), np.uint8)
+                ok = link_idx < len(code)
+                tl_states[rows[ok], k] = code_table[code[link_idx[ok]]]
+    a = len(ids)
+    states, valid, lane = buf.states[:a], buf.valid[:a], buf.lane[:a]
+    _invalidate_jumps(states, valid)
+    return Recording(
+        ids=ids,
+        types=np.array(types, np.int8),
+        length=np.array(lengths, np.float32),
+        width=np.array(widths, np.float32),
+        routes=routes,
+        states=states,
+        valid=valid,
+        lane=lane,
+        tl_lanes=tl_lanes,
+        tl_states=tl_states,
+        saved_states=saved,
+        begin_s=begin_s,
+    )
+
+
+def _invalidate_jumps(states: np.ndarray, valid: np.ndarray) -> None:
+    """Mark teleports (a step further than the speed allows) invalid, in place."""
+    d = np.linalg.norm(np.diff(states[..., :2], axis=1), axis=-1)
+    speed = np.linalg.norm(states[..., 3:5], axis=-1)
+    both = valid[:, 1:] & valid[:, :-1]
+    jump = both & (d > DT * np.maximum(speed[:, 1:], speed[:, :-1]) * 1.5 + 2.0)
+    valid[:, 1:][jump] = False

@@ -1,0 +1,231 @@
+"""Cutting scenario windows out of a recorded SUMO run.
+
+A window is (ego, first step): any car, bus or truck that is valid over the whole window and on
+a drivable lane at t0 can be the ego, so one run yields many scenarios. Other agents are kept
+if they come within ``agent_radius_m`` of the ego at any step of the window.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from int2planner.scenario.containers import AgentTracks, Route, Scenario, SimRestart, TrafficLights
+from int2planner.scenario.lanegraph import LaneGraph, ragged_int
+from int2planner.scenario.tags import tag_scenario
+from int2planner.scenario.types import AgentType, LaneKind
+from int2planner.sources.sumo.network import NetworkInfo
+from int2planner.sources.sumo.recorder import Recording
+
+EGO_TYPES = (AgentType.CAR, AgentType.BUS, AgentType.TRUCK)
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    history_steps: int = 20  # 2 s before t0 (21 states with t0)
+    future_steps: int = 80  # 8 s (training) or 150 (15 s, closed loop)
+    stride_steps: int = 10  # candidate windows every 1 s of an ego's life
+    agent_radius_m: float = 80.0
+    light_radius_m: float = 150.0
+    secondary_length_m: float = 300.0
+
+    @property
+    def num_steps(self) -> int:
+        return self.history_steps + 1 + self.future_steps
+
+
+def candidate_windows(rec: Recording, net: NetworkInfo, spec: WindowSpec) -> np.ndarray:
+    """(W, 2) int (agent row, first step) of every window an ego could have, in a fixed order."""
+    t_len = spec.num_steps
+    steps = rec.valid.shape[1]
+    if steps < t_len:
+        return np.zeros((0, 2), np.int64)
+    rows = np.flatnonzero(np.isin(rec.types, EGO_TYPES))
+    rows = np.array([r for r in rows if rec.routes[r]], np.int64)
+    if rows.size == 0:
+        return np.zeros((0, 2), np.int64)
+    v = rec.valid[rows].astype(np.int32)
+    csum = np.concatenate([np.zeros((len(rows), 1), np.int32), np.cumsum(v, axis=1)], axis=1)
+    starts = np.arange(0, steps - t_len + 1, spec.stride_steps)
+    full = (csum[:, starts + t_len] - csum[:, starts]) == t_len  # (R, S)
+    lane_t0 = rec.lane[rows][:, starts + spec.history_steps]
+    drivable = np.isin(net.map.kind, [LaneKind.LANE, LaneKind.CONNECTOR])
+    on_lane = (lane_t0 >= 0) & drivable[np.maximum(lane_t0, 0)]
+    r_idx, s_idx = np.nonzero(full & on_lane)
+    return np.stack([rows[r_idx], starts[s_idx]], axis=1)
+
+
+def _driven_lanes(lanes: np.ndarray) -> list[int]:
+    """Lanes in the order driven; loops from sublane oscillation (A, B, A) are cut back."""
+    seq: list[int] = []
+    for lane in lanes.tolist():
+        if lane < 0:
+            continue
+        if lane in seq:
+            del seq[seq.index(lane) + 1 :]
+        else:
+            seq.append(lane)
+    return seq
+
+
+def _follow_route_edges(net: NetworkInfo, start: int, edges: tuple[str, ...]) -> list[int]:
+    """Extend a lane sequence from ``start`` along the remaining route ``edges``: through
+    connectors to a lane of each next edge, changing lanes on the current edge when needed."""
+    m = net.map
+    seq = [start]
+    cur = start
+    while m.kind[cur] == LaneKind.CONNECTOR:  # leave the junction first
+        nxt = [int(s) for s in m.successors[cur]]
+        if not nxt:
+            return seq
+        cur = nxt[0]
+        seq.append(cur)
+    edge = net.lane_edge[cur]
+    if edge not in edges:
+        return seq
+    pos = edges.index(edge)
+    for target_edge in edges[pos + 1 :]:
+        targets = set(net.edge_lanes.get(target_edge, []))
+        if not targets:
+            break
+        found = None
+        for lane in _lane_and_neighbors(m, cur):
+            path = _through_junction(m, lane, targets)
+            if path:
+                found = (lane, path)
+                break
+        if found is None:
+            break
+        lane, path = found
+        if lane != cur:
+            seq.append(lane)
+        seq.extend(path)
+        cur = path[-1]
+    return seq
+
+
+def _lane_and_neighbors(m, lane: int) -> list[int]:
+    out = [lane]
+    left, right = int(m.left_neighbor[lane]), int(m.right_neighbor[lane])
+    while left >= 0 or right >= 0:
+        for nb in (left, right):
+            if nb >= 0:
+                out.append(nb)
+        left = int(m.left_neighbor[left]) if left >= 0 else -1
+        right = int(m.right_neighbor[right]) if right >= 0 else -1
+    return out
+
+
+def _through_junction(m, lane: int, targets: set[int], depth: int = 4) -> list[int]:
+    """Connectors from ``lane`` to a lane in ``targets`` (the target included), or []."""
+    stack = [(lane, [])]
+    while stack:
+        cur, path = stack.pop()
+        for s in m.successors[cur].tolist():
+            if s in targets:
+                return [*path, s]
+            if m.kind[s] == LaneKind.CONNECTOR and len(path) < depth:
+                stack.append((s, [*path, s]))
+    return []
+
+
+class WindowBuilder:
+    """Builds :class:`Scenario` objects from windows of one recording."""
+
+    def __init__(self, rec: Recording, net: NetworkInfo, spec: WindowSpec, source: str, run_tag: str):
+        self.rec = rec
+        self.net = net
+        self.spec = spec
+        self.source = source
+        self.run_tag = run_tag
+        self.graph = LaneGraph(net.map)
+        m = net.map
+        self._lane_start = m.centerline.values[m.centerline.offsets[:-1]]
+        self._drivable = np.isin(m.kind, [LaneKind.LANE, LaneKind.CONNECTOR])
+
+    def split_of(self, row: int) -> str:
+        """Deterministic split per ego vehicle: about 10% go to ``val``."""
+        h = zlib.crc32(f"{self.run_tag}/{self.rec.ids[row]}".encode())
+        return "val" if h % 10 == 0 else "train"
+
+    def build(self, row: int, start: int) -> Scenario | None:
+        rec, spec, m = self.rec, self.spec, self.net.map
+        t_len = spec.num_steps
+        c = spec.history_steps
+        win = slice(start, start + t_len)
+        ego_xy = rec.states[row, win, :2]
+        xy = rec.states[:, win, :2]
+        valid = rec.valid[:, win]
+        d = np.linalg.norm(xy - ego_xy[None], axis=-1)
+        near = (valid & (d < spec.agent_radius_m)).any(axis=1)
+        near[row] = False
+        others = np.flatnonzero(near)
+        d0 = np.where(valid[others, c], d[others, c], np.inf)
+        others = others[np.argsort(d0, kind="stable")]
+        rows = np.concatenate([[row], others])
+        states = rec.states[rows, win].copy()
+        v = valid[rows]
+        states[~v] = 0.0
+        agents = AgentTracks(
+            ids=np.array([rec.ids[r] for r in rows]),
+            types=rec.types[rows],
+            length=rec.length[rows],
+            width=rec.width[rows],
+            states=states,
+            valid=v.copy(),
+        )
+        route = self._route(row, start)
+        if route is None:
+            return None
+        lights = self._lights(ego_xy[c], win)
+        restart = None
+        if start in rec.saved_states:
+            restart = SimRestart(sim_time_s=rec.begin_s + start * 0.1, state_xml_gz=rec.saved_states[start])
+        sid = f"{self.run_tag}_{rec.ids[row]}_{start:05d}"
+        scenario = Scenario(
+            scenario_id=sid,
+            source=self.source,
+            map=m,
+            agents=agents,
+            ego_index=0,
+            current_index=c,
+            route=route,
+            traffic_lights=lights,
+            restart=restart,
+        )
+        types = tag_scenario(scenario)
+        return Scenario(**{**scenario.__dict__, "types": types})
+
+    def _route(self, row: int, start: int) -> Route | None:
+        rec, spec, m = self.rec, self.spec, self.net.map
+        t0 = start + spec.history_steps
+        driven = _driven_lanes(rec.lane[row, t0 : start + spec.num_steps])
+        driven = [lane for lane in driven if self._drivable[lane]]
+        if not driven:
+            return None
+        edges = rec.routes[row]
+        tail = _follow_route_edges(self.net, driven[-1], edges)
+        primary = driven + [lane for lane in tail[1:] if lane not in driven]
+        goal_edge = edges[-1]
+        goals = self.net.edge_lanes.get(goal_edge, [])
+        if goals:
+            dest = m.centerline[goals[0]][-1]
+        else:
+            dest = m.centerline[primary[-1]][-1]
+            goals = [primary[-1]]
+        secondary = self.graph.secondary_routes(primary, goals, max_length_m=spec.secondary_length_m)
+        return Route(
+            primary=np.asarray(primary, np.int32),
+            secondary=ragged_int(secondary),
+            destination=np.asarray(dest, np.float64),
+        )
+
+    def _lights(self, ego_xy: np.ndarray, win: slice) -> TrafficLights:
+        rec = self.rec
+        if len(rec.tl_lanes) == 0:
+            return TrafficLights.empty(self.spec.num_steps)
+        d = np.linalg.norm(self._lane_start[rec.tl_lanes] - ego_xy, axis=1)
+        keep = d < self.spec.light_radius_m
+        return TrafficLights(lane_index=rec.tl_lanes[keep], states=rec.tl_states[keep, win].copy())
