@@ -49,32 +49,29 @@ TL_CODES = {
 _GENERATED_COMMENT = re.compile(rb"<!-- generated on .*?-->", re.DOTALL)
 
 
+SUMO_OPTIONS: dict[str, str | None] = {
+    "--step-length": f"{DT}",
+    "--lateral-resolution": "0.8",  # sublane model: continuous lane changes
+    "--no-step-log": "true",
+    "--no-warnings": "true",
+    "--time-to-teleport": "300",
+    "--ignore-route-errors": "true",
+    "--max-depart-delay": "30",
+    "--device.rerouting.probability": "0",
+    "--collision.action": "warn",
+    "--pedestrian.model": "striping",
+    "--save-state.transportables": None,  # pedestrians in saved states (flags take no value)
+    "--save-state.rng": None,  # random-number states, so that a restart replays exactly
+    "--save-state.precision": "4",
+}
+
+
 def sumo_options(seed: int | None) -> list[str]:
     """SUMO options shared by recording and closed-loop restarts (they must agree)."""
-    seeded = [] if seed is None else ["--seed", str(seed)]
-    return [
-        *seeded,
-        "--step-length",
-        f"{DT}",
-        "--lateral-resolution",
-        "0.8",  # sublane model: continuous lane changes
-        "--no-step-log",
-        "true",
-        "--no-warnings",
-        "true",
-        "--time-to-teleport",
-        "300",
-        "--ignore-route-errors",
-        "true",
-        "--max-depart-delay",
-        "30",
-        "--device.rerouting.probability",
-        "0",
-        "--collision.action",
-        "warn",
-        "--pedestrian.model",
-        "striping",
-    ]
+    out = [] if seed is None else ["--seed", str(seed)]
+    for key, value in SUMO_OPTIONS.items():
+        out += [key] if value is None else [key, value]
+    return out
 
 
 def compress_state(xml: bytes) -> bytes:
