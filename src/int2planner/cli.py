@@ -39,6 +39,10 @@ def cli() -> None:
 )
 @click.option("--workers", type=int, default=1, show_default=True, help="SUMO processes in parallel.")
 @click.option("--grid-size", type=int, default=5, show_default=True, help="Junctions per side (grid).")
+@click.option(
+    "--warmup-s", type=float, default=90.0, show_default=True, help="Simulated time before recording."
+)
+@click.option("--record-s", type=float, default=120.0, show_default=True, help="Recorded time per SUMO run.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset in --out.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def generate(
@@ -49,6 +53,8 @@ def generate(
     horizon_s: str,
     workers: int,
     grid_size: int,
+    warmup_s: float,
+    record_s: float,
     overwrite: bool,
     quiet: bool,
 ) -> None:
@@ -62,6 +68,8 @@ def generate(
         horizon_s=int(horizon_s),
         workers=workers,
         grid_size=grid_size,
+        warmup_s=warmup_s,
+        record_s=record_s,
     )
     manifest = generate_dataset(config, out, overwrite=overwrite, progress=not quiet)
     click.echo(

@@ -44,7 +44,7 @@ class GenerateConfig:
     grid_size: int = 5
     warmup_s: float = 90.0
     record_s: float = 120.0
-    max_per_run: int = 300
+    max_per_run: int = 500
     density_scale: float = 1.0
 
     def __post_init__(self) -> None:
@@ -56,13 +56,19 @@ class GenerateConfig:
             raise InputError(f"--workers {self.workers}: must be at least 1")
         if self.grid_size < 2:
             raise InputError(f"--grid-size {self.grid_size}: must be at least 2")
-        if self.network_path is None and self.network not in network.NETWORK_KINDS:
+        looks_like_path = "/" in self.network or ".xml" in self.network or Path(self.network).exists()
+        if self.network not in network.NETWORK_KINDS and not looks_like_path:
             raise InputError(
                 f"--network {self.network}: unknown network kind, expected one of "
                 f"{', '.join(network.NETWORK_KINDS)} or a path to a .net.xml file"
             )
         if self.network_path is not None:
             network.check_network_file(self.network_path)
+        if self.warmup_s < 0:
+            raise InputError(f"--warmup-s {self.warmup_s}: must be >= 0")
+        min_record = (self.spec.num_steps + 1) * DT
+        if self.record_s < min_record:
+            raise InputError(f"--record-s {self.record_s}: must be at least {min_record:.1f} s (one window)")
 
     @property
     def network_path(self) -> Path | None:
@@ -180,6 +186,9 @@ def generate_dataset(
     from tqdm import tqdm
 
     settings = config.settings()
+    if config.network_path is not None:
+        # read the whole network before anything is written: a bad file must leave no dataset
+        network.read_network(config.network_path, "check")
     writer = DatasetWriter(out, source="sumo", settings=settings, overwrite=overwrite)
     done = {r.unit: r.scenarios for r in writer.shards}
     bar = tqdm(total=config.scenarios, unit="scn", disable=not progress, initial=writer.num_scenarios)

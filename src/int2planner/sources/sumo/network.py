@@ -162,7 +162,7 @@ def read_network(path: Path, map_id: str) -> NetworkInfo:
     except (xml.sax.SAXException, OSError, gzip.BadGzipFile, EOFError) as e:
         raise InputError(f"--network {path}: malformed SUMO network ({e})") from None
     except Exception as e:  # sumolib raises assorted errors on structurally broken networks
-        raise InputError(f"--network {path}: unreadable SUMO network ({type(e).__name__}: {e})") from None
+        raise InputError(f"--network {path}: malformed SUMO network ({type(e).__name__}: {e})") from None
 
     lane_ids: list[str] = []
     centers: list[np.ndarray] = []

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from int2planner.scenario.containers import AgentTracks, Route, Scenario, SimRestart, TrafficLights
-from int2planner.scenario.lanegraph import LaneGraph, ragged_int
+from int2planner.scenario.lanegraph import LaneGraph, nearest_lanes, ragged_int
 from int2planner.scenario.tags import tag_scenario
 from int2planner.scenario.types import AgentType, LaneKind
 from int2planner.sources.sumo.network import NetworkInfo
@@ -205,6 +205,7 @@ class WindowBuilder:
         driven = [lane for lane in driven if self._drivable[lane]]
         if not driven:
             return None
+        driven = self._with_lane_under_centre(driven, rec.states[row, t0, :2])
         edges = rec.routes[row]
         tail = _follow_route_edges(self.net, driven[-1], edges)
         primary = driven + [lane for lane in tail[1:] if lane not in driven]
@@ -221,6 +222,21 @@ class WindowBuilder:
             secondary=ragged_int(secondary),
             destination=np.asarray(dest, np.float64),
         )
+
+    def _with_lane_under_centre(self, driven: list[int], centre: np.ndarray) -> list[int]:
+        """SUMO reports the lane of the front bumper; a long vehicle whose front has entered the
+        next lane still has its centre on the previous one, which then starts the route."""
+        m = self.net.map
+        first = driven[0]
+        _, d = nearest_lanes(m, centre, candidates=np.array([first]))
+        half_width = float(np.linalg.norm(m.left_boundary[first][0] - m.right_boundary[first][0])) / 2
+        preds = [int(p) for p in m.predecessors[first] if self._drivable[p]]
+        if not preds or (len(d) and d[0] <= half_width):
+            return driven
+        lanes, dp = nearest_lanes(m, centre, candidates=np.array(preds))
+        if len(dp) and (not len(d) or dp[0] < d[0]):
+            return [int(lanes[0]), *driven]
+        return driven
 
     def _lights(self, ego_xy: np.ndarray, win: slice) -> TrafficLights:
         rec = self.rec
