@@ -133,3 +133,20 @@ def test_corrupt_shard_is_named(tmp_path):
     shard.write_bytes(shard.read_bytes()[:100])
     with pytest.raises(InputError, match="shard_00000.npz: unreadable"):
         list(Dataset(out))
+
+
+def test_maps_of_single_logs_live_inside_their_shard(tmp_path):
+    import dataclasses
+
+    src = _scenarios(3)
+    src = [dataclasses.replace(s, map=dataclasses.replace(s.map, map_id=f"log{k}")) for k, s in enumerate(src)]
+    w = DatasetWriter(tmp_path / "ds", source="test", settings={})
+    w.write_shard(src, ["train"] * 3, unit="u0")  # no add_map: maps go inline
+    w.finish()
+    assert not any((tmp_path / "ds" / "maps").iterdir())
+    ds = Dataset(tmp_path / "ds")
+    got = list(ds)
+    assert [s.map.map_id for s in got] == ["log0", "log1", "log2"]
+    np.testing.assert_array_equal(got[2].map.centerline.values, src[2].map.centerline.values)
+    assert ds.get("s1").map.map_id == "log1"
+    assert ds.map("log0").num_lanes == src[0].map.num_lanes

@@ -193,6 +193,24 @@ def connect(graph: LaneGraph, lanes: list[int]) -> list[int]:
     return out
 
 
+def _direction(pts: np.ndarray, from_end: bool, span_m: float) -> float:
+    """Direction [rad] of the first (or last) ``span_m`` of a polyline."""
+    p = pts[::-1] if from_end else pts
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    k = int(min(max(np.searchsorted(s, span_m), 1), len(p) - 1))
+    d = p[k] - p[0]
+    if from_end:
+        d = -d
+    return float(np.arctan2(d[1], d[0]))
+
+
+def entry_turn(m: MapData, a: int, b: int, span_m: float = 5.0) -> float:
+    """Heading change [rad] from the last ``span_m`` of lane ``a`` to the first ``span_m`` of ``b``."""
+    ha = _direction(m.centerline[a], True, span_m)
+    hb = _direction(m.centerline[b], False, span_m)
+    return float(np.angle(np.exp(1j * (hb - ha))))
+
+
 def extend_forward(graph: LaneGraph, route: list[int], length_m: float) -> list[int]:
     """``route`` continued along its straightest successors until it is ``length_m`` long."""
     m = graph.map
@@ -203,7 +221,7 @@ def extend_forward(graph: LaneGraph, route: list[int], length_m: float) -> list[
         succ = [int(s) for s in m.successors[out[-1]].tolist() if graph.drivable[s] and s not in seen]
         if not succ:
             break
-        nxt = min(succ, key=lambda s: abs(graph._turn(out[-1], s)))
+        nxt = min(succ, key=lambda s: abs(entry_turn(m, out[-1], s)))
         out.append(nxt)
         seen.add(nxt)
         total += float(m.lane_length[nxt])
@@ -236,7 +254,7 @@ def recover_route(
     destination = proj[0, 0].astype(np.float64)
     goals = _same_direction_chain(m, last)
     secondary = graph.secondary_routes(primary, goals, max_length_m=length_m)
-    secondary = [cut_route(m, s, length_m) for s in secondary if s]
+    secondary = [cut_route(m, extend_forward(graph, s, length_m), length_m) for s in secondary if s]
     return Route(
         primary=np.asarray(primary, np.int32),
         secondary=ragged_int(secondary)

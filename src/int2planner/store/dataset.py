@@ -3,7 +3,8 @@
 Layout::
 
     DIR/manifest.json           format version, source, settings, shards, counts, complete flag
-    DIR/maps/<map_id>.npz       one MapData per map, shared by all scenarios on that map
+    DIR/maps/<map_id>.npz       one MapData per map shared by many scenarios (SUMO networks); a
+                                map of a single log is stored inside its scenario's shard instead
     DIR/maps/<map_id>.net.xml.gz  (SUMO datasets) the network, for closed-loop restarts
     DIR/shards/shard_<n>.npz    up to ``shard_size`` scenarios, arrays concatenated (flat)
 
@@ -46,6 +47,7 @@ from int2planner.scenario.containers import (
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
+MAP_CACHE_SIZE = 16  # maps stored inside shards kept in memory at once
 
 
 def _atomic_write_bytes(path: Path, write: Any) -> None:
@@ -62,8 +64,19 @@ def _atomic_write_bytes(path: Path, write: Any) -> None:
         raise
 
 
+def _write_npz(f: Any, arrays: dict[str, np.ndarray]) -> None:
+    """An ``.npz`` (zip of ``.npy``, deflated) with fixed entry dates, so that the same arrays
+    always give the same bytes (``np.savez`` stamps the current time into the zip)."""
+    with zipfile.ZipFile(f, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=6) as z:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with z.open(info, mode="w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
+
+
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))
+    _atomic_write_bytes(path, lambda f: _write_npz(f, arrays))
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
@@ -335,15 +348,25 @@ class DatasetWriter:
         self._write_manifest(complete=False)
 
     def write_shard(self, scenarios: list[Scenario], splits: list[str], unit: str) -> None:
-        """Write one shard atomically, then record it (and its unit) in the manifest."""
+        """Write one shard atomically, then record it (and its unit) in the manifest.
+
+        Maps not stored with :meth:`add_map` are stored inside the shard (real logs bring one map
+        each: a million logs must not become a million map files)."""
         if unit in self.done_units:
             raise ValueError(f"unit {unit!r} was already written")
         if scenarios:
-            missing = {s.map.map_id for s in scenarios} - set(self.maps)
-            if missing:
-                raise ValueError(f"maps {sorted(missing)} were not added before their scenarios")
             rel = f"shards/shard_{len(self.shards):05d}.npz"
-            _save_npz(self.out / rel, scenarios_to_arrays(scenarios, splits))
+            arrays = scenarios_to_arrays(scenarios, splits)
+            inline: dict[str, str] = {}
+            for s in scenarios:
+                mid = s.map.map_id
+                if mid in self.maps or mid in inline:
+                    continue
+                prefix = f"map{len(inline)}."
+                inline[mid] = f"{rel}#{prefix}"
+                arrays.update({prefix + k: v for k, v in map_to_arrays(s.map).items()})
+            _save_npz(self.out / rel, arrays)
+            self.maps.update(inline)
         else:
             rel = ""
         self.shards.append(ShardRecord(rel, len(scenarios), unit))
@@ -409,13 +432,25 @@ class Dataset:
     def shard_files(self) -> list[Path]:
         return [self.root / r["file"] for r in self.manifest["shards"] if r["file"]]
 
-    def map(self, map_id: str) -> MapData:
-        if map_id not in self._maps:
-            rel = self.manifest["maps"].get(map_id)
-            if rel is None:
-                raise InputError(f"{self.root}: scenario refers to unknown map {map_id!r}")
-            self._maps[map_id] = map_from_arrays(_load_npz(self.root / rel))
-        return self._maps[map_id]
+    def map(self, map_id: str, shard: dict[str, np.ndarray] | None = None) -> MapData:
+        """The map ``map_id`` (maps in their own files are cached; maps stored inside a shard
+        are cached a few at a time, so that streaming stays flat in memory)."""
+        if map_id in self._maps:
+            self._maps[map_id] = self._maps.pop(map_id)  # most recently used last
+            return self._maps[map_id]
+        rel = self.manifest["maps"].get(map_id)
+        if rel is None:
+            raise InputError(f"{self.root}: scenario refers to unknown map {map_id!r}")
+        if "#" in rel:
+            file, prefix = rel.split("#", 1)
+            d = shard if shard is not None else _load_npz(self.root / file)
+            m = map_from_arrays({k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)})
+            while len(self._maps) >= MAP_CACHE_SIZE:
+                self._maps.pop(next(iter(self._maps)))
+        else:
+            m = map_from_arrays(_load_npz(self.root / rel))
+        self._maps[map_id] = m
+        return m
 
     def map_file(self, map_id: str, suffix: str) -> Path:
         return self.root / "maps" / f"{map_id}{suffix}"
@@ -428,7 +463,7 @@ class Dataset:
         for i in range(len(d["scenario_id"])):
             if split is not None and str(d["split"][i]) != split:
                 continue
-            yield scenario_from_arrays(d, i, self.map(str(d["map_id"][i])), self.source)
+            yield scenario_from_arrays(d, i, self.map(str(d["map_id"][i]), d), self.source)
 
     def __iter__(self) -> Iterator[Scenario]:
         return self.iter(split=None)
@@ -458,7 +493,7 @@ class Dataset:
             raise InputError(f"--scenario {scenario_id}: not in {self.root} (ids look like: {sample})")
         k, i = index[scenario_id]
         d = self._shard(k)
-        return scenario_from_arrays(d, i, self.map(str(d["map_id"][i])), self.source)
+        return scenario_from_arrays(d, i, self.map(str(d["map_id"][i]), d), self.source)
 
     def info(self) -> dict[str, Any]:
         """The ``info --json`` summary."""
