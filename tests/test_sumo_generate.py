@@ -71,11 +71,10 @@ def test_same_arguments_give_identical_content(grid_ds, tmp_path):
         == 0
     )
     a, b = Dataset(grid_ds), Dataset(out)
-    for fa, fb in zip(a.shard_files, b.shard_files, strict=True):
-        za, zb = np.load(fa), np.load(fb)
-        assert za.files == zb.files
-        for k in za.files:
-            np.testing.assert_array_equal(za[k], zb[k], err_msg=k)
+    files_a = a.shard_files + [a.root / f for f in a.manifest["maps"].values()]
+    files_b = b.shard_files + [b.root / f for f in b.manifest["maps"].values()]
+    for fa, fb in zip(files_a, files_b, strict=True):
+        assert fa.read_bytes() == fb.read_bytes(), fa.name
 
 
 def test_interrupted_generate_resumes(tmp_path, monkeypatch):
@@ -297,3 +296,20 @@ def test_generate_two_workers_matches_one(grid_ds, tmp_path):
     a = sorted(s.scenario_id for s in Dataset(grid_ds))
     b = sorted(s.scenario_id for s in Dataset(out))
     assert a == b
+
+
+@pytest.mark.parametrize("kind", ["grid", "random"])
+def test_default_settings_give_200_valid_scenarios_of_many_types(kind, tmp_path, capsys):
+    """The issue's acceptance run: a 5x5 grid and a random network, 200 scenarios each."""
+    out = tmp_path / kind
+    assert (
+        main(
+            ["generate", "--out", str(out), "--network", kind, "--seed", "0", "--scenarios", "200", "--quiet"]
+        )
+        == 0
+    )
+    ds = Dataset(out)
+    for s in ds:
+        s.validate()
+    assert len(ds) == 200
+    assert len(ds.manifest["types"]) >= 8

@@ -219,6 +219,7 @@ def generate_dataset(
                 writer.write_shard(res.scenarios, res.splits, res.unit)
                 done[res.unit] = len(res.scenarios)
                 bar.update(len(res.scenarios))
+                del res  # do not hold one run's scenarios while the next one runs
     finally:
         bar.close()
         if pool is not None:
