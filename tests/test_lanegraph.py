@@ -48,3 +48,15 @@ def test_nearest_lanes_respects_heading():
     assert dist[0] == np.float64(0.5)
     lanes, _ = nearest_lanes(m, np.array([110.5, 50.0]), heading=np.pi)  # against C_0's direction
     assert "C_0" not in _ids(m, lanes)
+
+
+def test_route_polyline_changes_lane_halfway_without_jumping_back():
+    m = road_map()
+    ix = m.lane_index
+    pl, owner = route_polyline(m, [ix["A_0"], ix["A_1"], ix[":J_1"], ix["B_1"]], return_owner=True)
+    assert np.all(np.diff(pl[:, 0]) >= 0)  # never goes backwards
+    # on A_0 until x = 50, then on A_1 (y = 3.5) from x = 50
+    on_a1 = pl[owner == ix["A_1"]]
+    assert on_a1[0].tolist() == [50.0, 3.5]
+    assert pl[owner == ix["A_0"]][-1].tolist() == [50.0, 0.0]
+    assert pl[-1].tolist() == [220.0, 3.5]

@@ -176,14 +176,47 @@ def cut_route(m: MapData, lanes: list[int], max_length_m: float) -> list[int]:
     return list(lanes)
 
 
-def route_polyline(m: MapData, lanes: list[int] | np.ndarray) -> np.ndarray:
-    """(P, 2) the centrelines of ``lanes`` joined, consecutive duplicate points removed."""
-    if len(lanes) == 0:
-        return np.zeros((0, 2))
-    pts = np.concatenate([m.centerline[int(i)] for i in lanes])
+def _slice_polyline(pts: np.ndarray, f0: float, f1: float) -> np.ndarray:
+    """The part of polyline ``pts`` (P, 2) between fractions ``f0`` <= ``f1`` of its length."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    total = max(float(s[-1]), 1e-9)
+    a, b = f0 * total, f1 * total
+    inner = pts[(s > a) & (s < b)]
+    ends = np.stack([np.interp([a, b], s, pts[:, 0]), np.interp([a, b], s, pts[:, 1])], axis=1)
+    return np.concatenate([ends[:1], inner, ends[1:]])
+
+
+def route_polyline(
+    m: MapData, lanes: list[int] | np.ndarray, return_owner: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """(P, 2) the centrelines of ``lanes`` joined into one continuous polyline.
+
+    Consecutive lanes are successors, or same-direction neighbours (a lane change): then the
+    polyline leaves the first lane halfway along it and joins the neighbour at the same fraction,
+    instead of jumping back to the neighbour's start. With ``return_owner``, also the (P,) lane
+    index of each point.
+    """
+    lanes = [int(i) for i in lanes]
+    if not lanes:
+        empty = np.zeros((0, 2))
+        return (empty, np.zeros(0, np.int64)) if return_owner else empty
+    parts: list[np.ndarray] = []
+    owners: list[np.ndarray] = []
+    start = 0.0
+    for k, lane in enumerate(lanes):
+        nxt = lanes[k + 1] if k + 1 < len(lanes) else None
+        change = nxt is not None and nxt in (int(m.left_neighbor[lane]), int(m.right_neighbor[lane]))
+        end = max(start, 0.5) if change else 1.0
+        piece = _slice_polyline(m.centerline[lane], start, end)
+        parts.append(piece)
+        owners.append(np.full(len(piece), lane, np.int64))
+        start = end if change else 0.0
+    pts = np.concatenate(parts)
+    owner = np.concatenate(owners)
     keep = np.ones(len(pts), bool)
     keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6
-    return pts[keep]
+    return (pts[keep], owner[keep]) if return_owner else pts[keep]
 
 
 def nearest_lanes(
