@@ -49,6 +49,15 @@ def test_grid_scenarios_validate_and_look_like_traffic(grid_ds):
         assert s.map.kind[s.route.primary[0]] in (LaneKind.LANE, LaneKind.CONNECTOR)
         types_seen |= set(ego.types.tolist())
     assert {AgentType.CAR, AgentType.PEDESTRIAN} <= types_seen
+    # velocities agree with the motion of the box centres (central differences)
+    err = []
+    for s in scenarios:
+        a = s.agents
+        ok = a.valid[:, :-2] & a.valid[:, 1:-1] & a.valid[:, 2:]
+        fd = (a.xy[:, 2:] - a.xy[:, :-2]) / 0.2
+        err.append(np.linalg.norm(fd - a.velocity[:, 1:-1], axis=-1)[ok])
+    err = np.concatenate(err)
+    assert np.median(err) < 0.1 and np.percentile(err, 90) < 0.5
     m = scenarios[0].map
     kinds = set(m.kind.tolist())
     assert {LaneKind.LANE, LaneKind.CONNECTOR, LaneKind.CROSSWALK, LaneKind.SIDEWALK} <= kinds

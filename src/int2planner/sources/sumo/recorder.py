@@ -254,8 +254,11 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
                 st[:, AgentState.X] = vals[:, 0] - half * cos  # SUMO positions are the front bumper
                 st[:, AgentState.Y] = vals[:, 1] - half * sin
                 st[:, AgentState.HEADING] = np.angle(np.exp(1j * heading))
-                st[:, AgentState.VX] = vals[:, 3] * cos - vals[:, 4] * sin
-                st[:, AgentState.VY] = vals[:, 3] * sin + vals[:, 4] * cos
+                # SUMO's angle already turns with the sublane lateral motion, so the velocity
+                # points along the heading; the lateral speed is folded into the magnitude
+                speed = np.hypot(vals[:, 3], vals[:, 4])
+                st[:, AgentState.VX] = speed * cos
+                st[:, AgentState.VY] = speed * sin
                 buf.states[rows, k] = st
                 buf.valid[rows, k] = True
                 buf.lane[rows, k] = lanes
