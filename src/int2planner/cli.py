@@ -136,6 +136,205 @@ def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
     click.echo(f"wrote {out}")
 
 
+@cli.command()
+@click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Run folder (resumed).")
+@click.option("--preset", default="cpu", show_default=True, help="Model preset: paper, cpu or tiny.")
+@click.option("--max-steps", type=int, default=1000, show_default=True, help="Total optimizer steps.")
+@click.option("--devices", type=int, default=1, show_default=True, help="Devices (DDP when > 1).")
+@click.option("--batch-size", type=int, default=32, show_default=True)
+@click.option("--lr", type=float, default=1e-4, show_default=True)
+@click.option("--weight-decay", type=float, default=0.01, show_default=True)
+@click.option("--num-workers", type=int, default=1, show_default=True, help="Data loader processes.")
+@click.option("--val-every", type=int, default=500, show_default=True, help="Validate every N steps.")
+@click.option("--val-batches", type=int, default=20, show_default=True, help="Batches per validation.")
+@click.option("--checkpoint-every", type=int, default=200, show_default=True, help="Checkpoint interval.")
+@click.option("--accelerator", default="cpu", show_default=True, help="cpu, gpu or auto (Lightning).")
+@click.option(
+    "--precision",
+    type=click.Choice(["32-true", "bf16-mixed"]),
+    default="32-true",
+    show_default=True,
+    help="bf16-mixed: bf16 linear layers (fast on AMX CPUs and GPUs).",
+)
+@click.option("--intentions", type=click.Path(path_type=Path), default=None, help="Intention points file.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def train(
+    data: Path,
+    out: Path,
+    preset: str,
+    max_steps: int,
+    devices: int,
+    batch_size: int,
+    lr: float,
+    weight_decay: float,
+    num_workers: int,
+    val_every: int,
+    val_batches: int,
+    checkpoint_every: int,
+    accelerator: str,
+    precision: str,
+    intentions: Path | None,
+    seed: int,
+    quiet: bool,
+) -> None:
+    """Train Int2Planner (resumes the run in --out); writes checkpoints and model.safetensors."""
+    from int2planner.training import TrainConfig
+    from int2planner.training import train as run_training
+
+    config = TrainConfig(
+        data=data,
+        out=out,
+        preset=preset,
+        max_steps=max_steps,
+        devices=devices,
+        batch_size=batch_size,
+        lr=lr,
+        weight_decay=weight_decay,
+        num_workers=num_workers,
+        val_every_n_steps=val_every,
+        val_batches=val_batches,
+        checkpoint_every_n_steps=checkpoint_every,
+        accelerator=accelerator,
+        precision=precision,
+        intentions=intentions,
+        seed=seed,
+        progress=not quiet,
+    )
+    result = run_training(config)
+    metrics = ", ".join(f"{k}={v:.4g}" for k, v in sorted(result.metrics.items()))
+    click.echo(f"step {result.global_step}: wrote {result.weights}" + (f" ({metrics})" if metrics else ""))
+
+
+@cli.command("fit-intentions")
+@click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Intention points file (.npz).")
+@click.option("--preset", default="paper", show_default=True, help="Preset whose mode counts to fit.")
+@click.option("--max-scenarios", type=int, default=20000, show_default=True)
+def fit_intentions_cmd(data: Path, out: Path, preset: str, max_scenarios: int) -> None:
+    """K-means intention points per agent type (and the ego) over training-split endpoints."""
+    from int2planner.training import fit_intentions
+
+    seen = fit_intentions(data, out, preset=preset, max_scenarios=max_scenarios)
+    click.echo(f"wrote {out} from endpoints: " + ", ".join(f"{k}={v}" for k, v in seen.items()))
+
+
+@cli.command()
+@click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
+@click.option("--planner", "planner_name", required=True, help="Planner name (e.g. idm, pdm_closed).")
+@click.option("--checkpoint", type=click.Path(path_type=Path), default=None, help="Learned planner weights.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
+@click.option("--split", default="all", show_default=True, help="Split to evaluate (all = every split).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def evaluate(
+    data: Path, planner_name: str, checkpoint: Path | None, out: Path, split: str, quiet: bool
+) -> None:
+    """Open-loop metrics of a planner: plan ADE/FDE, miss rate, prediction minADE6/minFDE6, OLS."""
+    from int2planner.metrics.evaluate import evaluate_planner
+    from int2planner.planners.registry import make_planner
+    from int2planner.store import Dataset
+
+    planner = make_planner(planner_name, checkpoint)
+    ds = Dataset(data)
+    splits = ds.info().get("splits", {})
+    if split != "all" and split not in splits:
+        raise InputError(f"--split {split}: not in {data} (splits: {', '.join(splits) or 'none'}, or all)")
+    total = len(ds) if split == "all" else int(splits[split])
+    if total == 0:
+        raise InputError(f"--data {data}: no scenarios in split {split}")
+    scenarios = ds.iter(split=None if split == "all" else split)
+    result = evaluate_planner(scenarios, planner, planner_name, total=total, progress=not quiet)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1))
+    fmt = {k: ("null" if result[k] is None else f"{result[k]:.4f}") for k in ("plan_ade", "plan_fde", "ols")}
+    click.echo(
+        f"{planner_name}: {result['scenarios']} scenarios, plan ADE {fmt['plan_ade']} m, "
+        f"FDE {fmt['plan_fde']} m, OLS {fmt['ols']} -> {out}"
+    )
+
+
+@cli.command()
+@click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset (15 s scenarios).")
+@click.option("--planner", "planner_name", required=True, help="Planner name (e.g. idm, pdm_closed).")
+@click.option("--checkpoint", default=None, help="Learned planner weights.")
+@click.option("--mode", type=click.Choice(["nonreactive", "reactive"]), default="nonreactive")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
+@click.option("--workers", type=int, default=1, show_default=True, help="Processes (one SUMO each).")
+@click.option("--ray", "ray_address", default=None, help="Ray cluster address ('local' starts one here).")
+@click.option("--split", "split_file", type=click.Path(path_type=Path), default=None, help="A split file.")
+@click.option("--limit", type=int, default=None, help="Only the first N scenarios.")
+@click.option("--max-steps", type=int, default=150, show_default=True, help="Planner steps per scenario.")
+@click.option("--step-budget-s", type=float, default=1.0, show_default=True, help="Time budget per step [s].")
+@click.option("--quiet", is_flag=True, help="No per-scenario lines.")
+def simulate(
+    data: Path,
+    planner_name: str,
+    checkpoint: str | None,
+    mode: str,
+    out: Path,
+    workers: int,
+    ray_address: str | None,
+    split_file: Path | None,
+    limit: int | None,
+    max_steps: int,
+    step_budget_s: float,
+    quiet: bool,
+) -> None:
+    """Closed-loop simulation in SUMO, scored with nuPlan's closed-loop metrics (resumable)."""
+    from int2planner.simulation.episode import EpisodeConfig
+    from int2planner.simulation.runner import PlannerSpec, SimulateConfig, mode_of, run_simulation
+    from int2planner.simulation.splits import read_split
+    from int2planner.store import Dataset
+
+    if ":" not in planner_name:
+        from int2planner.planners.registry import make_planner
+
+        make_planner(planner_name, checkpoint)  # bad names and checkpoints fail here, with exit 2
+    if max_steps < 1 or step_budget_s <= 0:
+        raise InputError(f"--max-steps {max_steps} / --step-budget-s {step_budget_s}: must be positive")
+    ids = read_split(split_file) if split_file is not None else None
+    if limit is not None:
+        ids = tuple((ids if ids is not None else Dataset(data).ids())[: max(limit, 0)])
+    config = SimulateConfig(
+        data=data,
+        planner=PlannerSpec(planner_name, checkpoint),
+        episode=EpisodeConfig(mode=mode_of(mode), max_steps=max_steps, step_budget_s=step_budget_s),
+        workers=workers,
+        ray_address=ray_address,
+        scenario_ids=ids,
+    )
+    result = run_simulation(config, out, progress=not quiet)
+    click.echo(
+        f"{planner_name} ({mode}): score {result['score']:.4f} over {result['scenarios']} scenarios, "
+        f"{len(result['failed'])} failed, {result['steps_per_s']} steps/s -> {out}"
+    )
+
+
+@cli.command()
+@click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Split file (.json).")
+@click.option("--kind", type=click.Choice(["val", "hard"]), required=True)
+@click.option("--result", "result_path", type=click.Path(path_type=Path), default=None, help="simulate JSON.")
+@click.option("--per-type", type=int, default=None, help="Scenarios per type (val 100, hard 20).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--from-split", default="val", show_default=True, help="Dataset split for val (or all).")
+def split(
+    data: Path,
+    out: Path,
+    kind: str,
+    result_path: Path | None,
+    per_type: int | None,
+    seed: int,
+    from_split: str,
+) -> None:
+    """Benchmark splits: val (up to 100 per type) or hard (where PDM-Closed scores worst)."""
+    from int2planner.simulation.splits import write_split
+
+    s = write_split(kind, data, out, result_path, per_type, seed, None if from_split == "all" else from_split)
+    click.echo(f"wrote {len(s['scenarios'])} scenarios ({len(s['by_type'])} types) to {out}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: runs the CLI and maps errors to exit codes."""
     try:
@@ -152,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         click.echo("aborted", err=True)
         return 1
     except KeyboardInterrupt:
-        click.echo("interrupted", err=True)
+        click.echo("interrupted: what was written is kept; rerun the same command to resume", err=True)
         return 130
     return 0
 

@@ -1,0 +1,418 @@
+"""PDM-Closed (Dauner et al., "Parting with Misconceptions about Learning-based Vehicle Motion
+Planning", CoRL 2023): IDM proposals along the route centreline, simulated and scored.
+
+Each step:
+
+1. centreline: Dijkstra over the route's lanes (primary and secondary) from the ego's lane to the
+   primary route's last lane, extended forward;
+2. 15 proposals: lateral offsets (0, -1, +1 m) x IDM target speeds (1.0 .. 0.2 of the speed limit),
+   each an IDM rollout along its offset path behind the agents on it and red-light stop lines;
+3. other agents forecast at constant velocity;
+4. each proposal tracked with the LQR tracker + kinematic bicycle for 4 s and scored: multipliers
+   (no at-fault collision, drivable area, driving direction, making progress) times the weighted
+   mean of progress (5), time-to-collision (5) and comfort (2);
+5. the best proposal, simulated to 8 s, is the plan, unless its first at-fault collision is <= 2 s
+   ahead: then an emergency brake along the centreline.
+
+Ties go to the earlier proposal: the centreline first, faster first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from int2planner.planners.base import DT_S, Planner, PlannerInitialization, PlannerInput, Trajectory
+from int2planner.planners.common import (
+    IDMParams,
+    Path,
+    RoutePath,
+    ego_kinematics,
+    idm_rollout,
+    lanes_path,
+    path_obstacles,
+    red_light_stops,
+    route_lane_sequence,
+    speed_limit_at,
+)
+from int2planner.scenario.lanegraph import LaneGraph, nearest_lanes
+from int2planner.scenario.types import AgentState, AgentType
+from int2planner.simulation.controller import EgoStateIndex as E
+from int2planner.simulation.controller import LQRTracker, VehicleParams, state_from_kinematics, track
+
+
+@dataclass(frozen=True)
+class ComfortBounds:
+    """nuPlan's ego_is_comfortable bounds (m/s^2, rad/s, rad/s^2, m/s^3)."""
+
+    min_lon_accel: float = -4.05
+    max_lon_accel: float = 2.40
+    max_abs_lat_accel: float = 4.89
+    max_abs_yaw_rate: float = 0.95
+    max_abs_yaw_accel: float = 1.93
+    max_abs_lon_jerk: float = 4.13
+    max_abs_jerk: float = 8.37
+
+
+@dataclass(frozen=True)
+class PDMConfig:
+    """PDM-Closed settings (the paper's values). Units: m, s, m/s."""
+
+    lateral_offsets_m: tuple[float, ...] = (0.0, -1.0, 1.0)
+    speed_fractions: tuple[float, ...] = (1.0, 0.8, 0.6, 0.4, 0.2)
+    proposal_steps: int = 40  # 4 s simulated and scored
+    plan_steps: int = 80  # 8 s returned
+    idm: IDMParams = field(default_factory=IDMParams)
+    emergency_horizon_s: float = 2.0
+    ttc_threshold_s: float = 0.95
+    ttc_probe_s: tuple[float, ...] = (0.3, 0.6, 0.9)
+    progress_ratio_min: float = 0.2
+    progress_min_m: float = 1.0  # below this best progress every proposal gets full progress
+    drivable_tolerance_m: float = 0.3
+    drivable_every_steps: int = 5  # corners checked every 0.5 s
+    single_lane_half_width_m: float = 1.75
+    weights: tuple[float, float, float] = (5.0, 5.0, 2.0)  # progress, TTC, comfort
+    comfort: ComfortBounds = field(default_factory=ComfortBounds)
+    agent_radius_m: float = 60.0  # agents considered: within this plus 4 s of ego travel
+
+    def __post_init__(self) -> None:
+        if self.proposal_steps > self.plan_steps:
+            raise ValueError(
+                f"PDMConfig.proposal_steps {self.proposal_steps} > plan_steps {self.plan_steps}; "
+                "the scored horizon must fit in the plan"
+            )
+        if not self.lateral_offsets_m or not self.speed_fractions:
+            raise ValueError("PDMConfig: lateral_offsets_m and speed_fractions must not be empty")
+
+
+@dataclass(frozen=True)
+class ProposalScores:
+    """Per-proposal scoring results, (P,) each."""
+
+    score: np.ndarray
+    multiplier: np.ndarray
+    progress_m: np.ndarray
+    first_at_fault_s: np.ndarray  # time of the first at-fault collision [s], inf if none
+
+
+def box_corners(
+    x: np.ndarray, y: np.ndarray, h: np.ndarray, half_l: np.ndarray, half_w: np.ndarray
+) -> np.ndarray:
+    """(..., 4, 2) corners of oriented boxes (all inputs broadcast)."""
+    c, s = np.cos(h), np.sin(h)
+    lx = np.array([1.0, 1.0, -1.0, -1.0])
+    ly = np.array([1.0, -1.0, -1.0, 1.0])
+    dx = half_l[..., None] * lx
+    dy = half_w[..., None] * ly
+    return np.stack(
+        [
+            x[..., None] + c[..., None] * dx - s[..., None] * dy,
+            y[..., None] + s[..., None] * dx + c[..., None] * dy,
+        ],
+        -1,
+    )
+
+
+def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test of oriented boxes ``a`` and ``b`` (..., 5): x, y, heading, half length,
+    half width [m, rad], broadcast against each other. Returns (...) bool."""
+    d = b[..., :2] - a[..., :2]
+    out = np.ones(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), bool)
+    for axis_h in (a[..., 2], a[..., 2] + np.pi / 2, b[..., 2], b[..., 2] + np.pi / 2):
+        ux, uy = np.cos(axis_h), np.sin(axis_h)
+        dist = np.abs(d[..., 0] * ux + d[..., 1] * uy)
+        ra = a[..., 3] * np.abs(np.cos(a[..., 2] - axis_h)) + a[..., 4] * np.abs(np.sin(a[..., 2] - axis_h))
+        rb = b[..., 3] * np.abs(np.cos(b[..., 2] - axis_h)) + b[..., 4] * np.abs(np.sin(b[..., 2] - axis_h))
+        out &= dist <= ra + rb
+    return out
+
+
+class PDMClosedPlanner(Planner):
+    """PDM-Closed behind the planner interface (see the module docstring)."""
+
+    name = "pdm_closed"
+    needs_route = True
+
+    def __init__(self, config: PDMConfig | None = None, vehicle: VehicleParams | None = None):
+        self.config = config or PDMConfig()
+        self.vehicle = vehicle or VehicleParams()
+        self.tracker = LQRTracker(self.vehicle)
+        self._init: PlannerInitialization | None = None
+        self._graph: LaneGraph | None = None
+        self._cache: tuple[tuple[int, ...], RoutePath, list[Path]] | None = None
+        self.last_scores: ProposalScores | None = None
+        self.last_best: int = -1
+        self.last_emergency: bool = False
+
+    def initialize(self, initialization: PlannerInitialization) -> None:
+        self._init = initialization
+        self._graph = LaneGraph(initialization.map)
+        self._cache = None
+        m = initialization.map
+        drivable = np.flatnonzero(self._graph.drivable)
+        owner = m.centerline.item_index
+        same = (owner[1:] == owner[:-1]) & np.isin(owner[1:], drivable)
+        c, lb, rb = m.centerline.values, m.left_boundary.values, m.right_boundary.values
+        half = 0.5 * np.linalg.norm(lb - rb, axis=1)
+        self._seg_a, self._seg_b = c[:-1][same], c[1:][same]
+        self._seg_wa, self._seg_wb = half[:-1][same], half[1:][same]
+
+    # -- centreline -----------------------------------------------------------------------------
+    def _centreline(self, pose: np.ndarray, speed: float) -> tuple[RoutePath, list[Path]]:
+        assert self._graph is not None and self._init is not None
+        m, route = self._init.map, self._init.route
+        route_lanes = np.unique(np.concatenate([route.primary, route.secondary.values]).astype(np.int64))
+        cand, _ = nearest_lanes(m, pose[:2], float(pose[2]), candidates=route_lanes)
+        min_len = 60.0 + speed * self.config.plan_steps * DT_S * 1.5
+        lanes: list[int] = []
+        if len(cand):
+            cost = np.full(m.num_lanes, 1e6)
+            cost[route_lanes] = np.maximum(m.lane_length[route_lanes], 0.1)
+            lanes = self._graph.shortest_path(int(cand[0]), [int(route.primary[-1])], lane_cost=cost)
+        if not lanes:
+            lanes = route_lane_sequence(self._graph, route, pose[:2], float(pose[2]), min_len)
+        total = float(np.sum(m.lane_length[lanes]))
+        if total < min_len:
+            ext = self._graph.forward(lanes[-1], min_len - total + float(m.lane_length[lanes[-1]]))
+            lanes = lanes + [x for x in ext[1:] if x not in lanes]
+        key = tuple(lanes)
+        if self._cache is None or self._cache[0] != key:
+            rp = lanes_path(m, lanes)
+            paths = [rp.path if o == 0.0 else rp.path.offset(o) for o in self.config.lateral_offsets_m]
+            self._cache = (key, rp, paths)
+        return self._cache[1], self._cache[2]
+
+    # -- main -------------------------------------------------------------------------------------
+    def compute_trajectory(self, planner_input: PlannerInput) -> Trajectory:
+        if self._init is None:
+            raise RuntimeError("pdm_closed: compute_trajectory() before initialize()")
+        cfg = self.config
+        pose, speed, yaw_rate = ego_kinematics(planner_input)
+        h, e = planner_input.history, planner_input.ego_index
+        ego_len, ego_wid = float(h.length[e]), float(h.width[e])
+        state0 = state_from_kinematics(pose[0], pose[1], pose[2], speed, yaw_rate, self.vehicle)
+        rp, paths = self._centreline(pose, speed)
+        centre = rp.path
+        s_ego_c = float(centre.project(pose[:2])[0][0])
+        stops_c = red_light_stops(rp, s_ego_c, speed, planner_input, ego_len)
+        v_limit = float(speed_limit_at(self._init.map, rp, np.array([s_ego_c]))[0])
+
+        n_off, n_spd = len(paths), len(cfg.speed_fractions)
+        p_total = n_off * n_spd
+        s0 = np.empty(p_total)
+        v_target = np.empty(p_total)
+        obstacles: list[tuple[np.ndarray, np.ndarray]] = []
+        path_of = np.repeat(np.arange(n_off), n_spd)
+        for i, path in enumerate(paths):
+            s_e = float(path.project(pose[:2])[0][0])
+            obs_s, obs_v = path_obstacles(path, s_e, planner_input, ego_len, ego_wid)
+            if len(stops_c):
+                stop_pts = centre.interpolate(stops_c + 0.5 * ego_len)[:, :2]
+                obs_s = np.concatenate([obs_s, path.project(stop_pts)[0] - 0.5 * ego_len])
+                obs_v = np.concatenate([obs_v, np.zeros(len(stops_c))])
+            for j, frac in enumerate(cfg.speed_fractions):
+                k = i * n_spd + j
+                s0[k] = s_e
+                v_target[k] = frac * v_limit
+                obstacles.append((obs_s, obs_v))
+        k_max = max(1, max(len(o[0]) for o in obstacles))
+        obs_s_b = np.full((p_total, k_max), np.inf)
+        obs_v_b = np.zeros((p_total, k_max))
+        for k, (o_s, o_v) in enumerate(obstacles):
+            obs_s_b[k, : len(o_s)] = o_s
+            obs_v_b[k, : len(o_v)] = o_v
+        s_roll, _ = idm_rollout(
+            s0, np.full(p_total, speed), v_target, obs_s_b, obs_v_b, cfg.plan_steps, cfg.idm
+        )
+        refs = np.stack([paths[path_of[k]].interpolate(s_roll[k]) for k in range(p_total)])  # (P, 80, 3)
+        states = track(
+            np.repeat(state0, p_total, 0), refs, cfg.plan_steps, self.vehicle, self.tracker
+        )  # (P, 80, 5)
+
+        scores = self._score(
+            states[:, : cfg.proposal_steps], state0, planner_input, centre, s_ego_c, ego_len, ego_wid
+        )
+        best = int(np.argmax(scores.score))
+        self.last_scores, self.last_best = scores, best
+        self.last_emergency = bool(scores.first_at_fault_s[best] <= cfg.emergency_horizon_s)
+        if self.last_emergency:
+            return Trajectory(self._emergency_brake(state0, centre, s_ego_c, speed))
+        out = states[best]
+        return Trajectory(np.stack([out[:, E.X], out[:, E.Y], out[:, E.HEADING]], axis=1))
+
+    def _emergency_brake(self, state0: np.ndarray, centre: Path, s_ego: float, speed: float) -> np.ndarray:
+        """(80, 3) poses braking at the vehicle's maximum deceleration along the centreline."""
+        t = (np.arange(self.config.plan_steps) + 1) * DT_S
+        decel = -self.vehicle.max_decel
+        t_stop = speed / decel if speed > 0 else 0.0
+        tc = np.minimum(t, t_stop)
+        s = s_ego + speed * tc - 0.5 * decel * tc * tc
+        ref = centre.interpolate(s)[None]
+        st = track(state0, ref, self.config.plan_steps, self.vehicle, self.tracker)[0]
+        return np.stack([st[:, E.X], st[:, E.Y], st[:, E.HEADING]], axis=1)
+
+    # -- scoring ------------------------------------------------------------------------------------
+    def _agents(
+        self, planner_input: PlannerInput, pose: np.ndarray, radius: float, steps: int
+    ) -> dict[str, np.ndarray]:
+        """Other agents near the ego now, forecast at constant velocity: boxes (N, steps + 1, 5)
+        from the present, their types (N,) and speeds (N,)."""
+        h, t = planner_input.history, planner_input.present
+        idx = np.flatnonzero(h.valid[:, t] & (np.arange(h.num_agents) != planner_input.ego_index))
+        st = h.states[idx, t]
+        near = np.linalg.norm(st[:, [AgentState.X, AgentState.Y]] - pose[:2], axis=1) <= radius
+        idx, st = idx[near], st[near]
+        tt = np.arange(steps + 1) * DT_S
+        boxes = np.empty((len(idx), steps + 1, 5))
+        boxes[..., 0] = st[:, None, AgentState.X] + st[:, None, AgentState.VX] * tt
+        boxes[..., 1] = st[:, None, AgentState.Y] + st[:, None, AgentState.VY] * tt
+        boxes[..., 2] = st[:, None, AgentState.HEADING]
+        boxes[..., 3] = 0.5 * h.length[idx, None]
+        boxes[..., 4] = 0.5 * h.width[idx, None]
+        speed = np.hypot(st[:, AgentState.VX], st[:, AgentState.VY])
+        return {
+            "boxes": boxes,
+            "types": h.types[idx],
+            "speed": speed,
+            "vel": st[:, [AgentState.VX, AgentState.VY]],
+        }
+
+    def _score(
+        self,
+        states: np.ndarray,
+        state0: np.ndarray,
+        planner_input: PlannerInput,
+        centre: Path,
+        s_ego: float,
+        ego_len: float,
+        ego_wid: float,
+    ) -> ProposalScores:
+        cfg = self.config
+        p, t, _ = states.shape
+        full = np.concatenate(
+            [np.repeat(state0[:, None], p, 0), states], axis=1
+        )  # (P, T + 1, 5), row 0 = now
+        radius = cfg.agent_radius_m + float(np.max(full[:, :, E.SPEED])) * t * DT_S
+        ag = self._agents(planner_input, state0[0, :2], radius, t)
+        ego_box = np.empty((p, t + 1, 5))
+        ego_box[..., 0], ego_box[..., 1], ego_box[..., 2] = (
+            full[..., E.X],
+            full[..., E.Y],
+            full[..., E.HEADING],
+        )
+        ego_box[..., 3], ego_box[..., 4] = 0.5 * ego_len, 0.5 * ego_wid
+        s_c, lat_c = centre.project(full[..., :2].reshape(-1, 2))
+        s_c, lat_c = s_c.reshape(p, t + 1), lat_c.reshape(p, t + 1)
+
+        multiplier = np.ones(p)
+        first_fault = np.full(p, np.inf)
+        ttc_ok = np.ones(p, bool)
+        n = ag["boxes"].shape[0]
+        if n:
+            hit = boxes_overlap(ego_box[:, :, None], ag["boxes"].transpose(1, 0, 2)[None])  # (P, T + 1, N)
+            already = hit[:, 0]  # overlapping now: not this proposal's fault
+            hit = hit[:, 1:] & ~already[:, None]
+            # at fault: ego moving and (agent stopped, front collision, or lateral while not in one lane)
+            rel = ag["boxes"][None, :, 1:, :2].transpose(0, 2, 1, 3) - full[:, 1:, None, :2]  # (P, T, N, 2)
+            hd = full[:, 1:, E.HEADING][..., None]
+            x_rel = rel[..., 0] * np.cos(hd) + rel[..., 1] * np.sin(hd)
+            ego_moving = full[:, 1:, E.SPEED][..., None] > 0.05
+            agent_stopped = (ag["speed"] < 0.05)[None, None]
+            front = x_rel > 0.5 * ego_len
+            rear = x_rel < -0.5 * ego_len
+            multi_lane = (np.abs(lat_c[:, 1:]) > cfg.single_lane_half_width_m - 0.5 * ego_wid)[..., None]
+            fault = hit & ego_moving & (agent_stopped | front | (~rear & multi_lane))
+            any_fault = fault.any(axis=1)  # (P, N)
+            types = ag["types"]
+            is_obj = types == AgentType.STATIC
+            n_obj = any_fault[:, is_obj].sum(axis=1)
+            n_other = any_fault[:, ~is_obj].sum(axis=1)
+            multiplier *= np.where(n_other > 0, 0.0, np.maximum(0.0, 1.0 - n_obj / 2.0))
+            step_fault = fault.any(axis=2)  # (P, T)
+            first_fault = np.where(step_fault.any(axis=1), (np.argmax(step_fault, axis=1) + 1) * DT_S, np.inf)
+            # time to collision: ego and agents projected ahead at constant velocity
+            for dt_probe in cfg.ttc_probe_s:
+                if dt_probe >= cfg.ttc_threshold_s:
+                    continue
+                fwd = ego_box[:, 1:].copy()
+                fwd[..., 0] += np.cos(fwd[..., 2]) * full[:, 1:, E.SPEED] * dt_probe
+                fwd[..., 1] += np.sin(fwd[..., 2]) * full[:, 1:, E.SPEED] * dt_probe
+                ab = ag["boxes"][:, 1:].copy()
+                ab[..., 0] += ag["vel"][:, None, 0] * dt_probe
+                ab[..., 1] += ag["vel"][:, None, 1] * dt_probe
+                probe = boxes_overlap(fwd[:, :, None], ab.transpose(1, 0, 2)[None])  # (P, T, N)
+                ttc_hit = probe & ~hit & ~already[:, None] & (x_rel > 0) & ego_moving
+                ttc_ok &= ~ttc_hit.any(axis=(1, 2))
+        multiplier *= self._drivable(ego_box)
+        # driving direction: distance driven backwards along the centreline within 1 s
+        ds = np.diff(s_c, axis=1)
+        win = min(10, ds.shape[1])
+        kernel = np.ones(win)
+        back = np.array([-np.min(np.convolve(row, kernel, mode="valid")) for row in ds])
+        multiplier *= np.where(back > 6.0, 0.0, np.where(back > 2.0, 0.5, 1.0))
+        progress = s_c[:, -1] - s_c[:, 0]
+        ok = multiplier > 0
+        best_progress = float(np.max(progress[ok])) if ok.any() else 0.0
+        if best_progress >= cfg.progress_min_m:
+            ratio = np.clip(progress / best_progress, 0.0, 1.0)
+            multiplier *= np.where(ratio >= cfg.progress_ratio_min, 1.0, 0.0)
+        else:
+            ratio = np.ones(p)
+        comfort = self._comfortable(full)
+        w = np.asarray(cfg.weights)
+        weighted = (w[0] * ratio + w[1] * ttc_ok + w[2] * comfort) / w.sum()
+        return ProposalScores(multiplier * weighted, multiplier, progress, first_fault)
+
+    def _drivable(self, ego_box: np.ndarray) -> np.ndarray:
+        """(P,) 1 where every checked corner is within ``drivable_tolerance_m`` of a drivable lane."""
+        cfg = self.config
+        boxes = ego_box[:, :: cfg.drivable_every_steps]
+        corners = box_corners(boxes[..., 0], boxes[..., 1], boxes[..., 2], boxes[..., 3], boxes[..., 4])
+        pts = corners.reshape(-1, 2)
+        centre = ego_box[0, 0, :2]
+        reach = float(np.max(np.linalg.norm(pts - centre, axis=1))) + 10.0
+        near = np.minimum(
+            np.linalg.norm(self._seg_a - centre, axis=1), np.linalg.norm(self._seg_b - centre, axis=1)
+        )
+        sel = near <= reach + 50.0
+        a, b, wa, wb = self._seg_a[sel], self._seg_b[sel], self._seg_wa[sel], self._seg_wb[sel]
+        if len(a) == 0:
+            return np.zeros(ego_box.shape[0])
+        d = b - a
+        u = np.clip(
+            np.einsum("kpj,pj->kp", pts[:, None] - a[None], d) / np.maximum((d * d).sum(1), 1e-9), 0.0, 1.0
+        )
+        foot = a[None] + u[..., None] * d[None]
+        excess = np.linalg.norm(pts[:, None] - foot, axis=-1) - (wa + u * (wb - wa))
+        inside = excess.min(axis=1) <= cfg.drivable_tolerance_m
+        return inside.reshape(ego_box.shape[0], -1).all(axis=1).astype(float)
+
+    def _comfortable(self, full: np.ndarray) -> np.ndarray:
+        """(P,) 1 where the simulated motion meets nuPlan's comfort bounds (Savitzky-Golay derivatives)."""
+        c = self.config.comfort
+        n = full.shape[1]
+        win = min(15, n - (1 - n % 2))
+        if win < 5:
+            return np.ones(full.shape[0])
+        v = full[..., E.SPEED]
+        yaw = np.unwrap(full[..., E.HEADING], axis=1)
+        sg = dict(window_length=win, polyorder=2, delta=DT_S, axis=1)
+        lon_acc = savgol_filter(v, deriv=1, **sg)
+        lon_jerk = savgol_filter(v, deriv=2, **sg)
+        yaw_rate = savgol_filter(yaw, deriv=1, **sg)
+        yaw_acc = savgol_filter(yaw, deriv=2, **sg)
+        lat_acc = v * yaw_rate
+        lat_jerk = np.gradient(lat_acc, DT_S, axis=1)
+        jerk = np.hypot(lon_jerk, lat_jerk)
+        ok = (
+            (lon_acc >= c.min_lon_accel).all(1)
+            & (lon_acc <= c.max_lon_accel).all(1)
+            & (np.abs(lat_acc) <= c.max_abs_lat_accel).all(1)
+            & (np.abs(yaw_rate) <= c.max_abs_yaw_rate).all(1)
+            & (np.abs(yaw_acc) <= c.max_abs_yaw_accel).all(1)
+            & (np.abs(lon_jerk) <= c.max_abs_lon_jerk).all(1)
+            & (np.abs(jerk) <= c.max_abs_jerk).all(1)
+        )
+        return ok.astype(float)

@@ -1,0 +1,1 @@
+"""Closed-loop simulation: the ego controller (LQR tracker + kinematic bicycle) and the world."""

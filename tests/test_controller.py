@@ -1,0 +1,143 @@
+"""Known-answer tests of the kinematic bicycle and the LQR tracker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from int2planner.simulation.controller import (
+    EgoStateIndex as E,
+)
+from int2planner.simulation.controller import (
+    KinematicBicycle,
+    LQRTracker,
+    VehicleParams,
+    state_from_kinematics,
+    track,
+    wrap_angle,
+)
+
+DT = 0.1
+
+
+def _state(x=0.0, y=0.0, h=0.0, v=0.0, steer=0.0) -> np.ndarray:
+    s = np.zeros((1, len(E)))
+    s[0, [E.X, E.Y, E.HEADING, E.SPEED, E.STEER]] = [x, y, h, v, steer]
+    return s
+
+
+def _circle_reference(radius: float, speed: float, steps: int) -> np.ndarray:
+    """(1, steps, 3) poses on a circle centred (0, radius), starting at the origin heading east."""
+    t = np.arange(1, steps + 1) * DT
+    ang = -np.pi / 2 + speed / radius * t
+    return np.stack(
+        [radius * np.cos(ang), radius + radius * np.sin(ang), wrap_angle(speed / radius * t)], -1
+    )[None]
+
+
+def test_straight_line_is_tracked_exactly():
+    v = 8.0
+    s = np.arange(1, 100) * DT * v
+    ref = np.stack([s, np.zeros_like(s), np.zeros_like(s)], -1)[None]
+    out = track(_state(v=v), ref, 80)
+    np.testing.assert_allclose(out[0, :, :2], ref[0, :80, :2], atol=1e-9)
+    np.testing.assert_allclose(out[0, :, E.SPEED], v, atol=1e-9)
+
+
+@pytest.mark.parametrize("steer0", [np.arctan(2.7 / 20.0), 0.0], ids=["steer-ff", "steer-zero"])
+def test_circle_r20_at_8mps_small_lateral_error(steer0):
+    radius, v = 20.0, 8.0
+    ref = _circle_reference(radius, v, 200)
+    out = track(_state(v=v, steer=steer0), ref, 150)
+    lateral = np.linalg.norm(out[0, :, :2] - [0.0, radius], axis=1) - radius
+    assert np.abs(lateral).max() < 0.3
+    assert np.abs(lateral[30:]).max() < 0.05  # after 3 s of settling
+    along = np.linalg.norm(out[0, 50:, :2] - ref[0, 50:150, :2], axis=1)
+    assert along.max() < 0.1
+
+
+def test_converges_from_offset_start():
+    ref = _circle_reference(20.0, 8.0, 200)
+    out = track(_state(y=1.0, h=0.1, v=6.0), ref, 150)
+    lateral = np.linalg.norm(out[0, :, :2] - [0.0, 20.0], axis=1) - 20.0
+    assert abs(lateral[0]) > 0.8
+    assert np.abs(lateral[100:]).max() < 0.05
+    assert abs(out[0, -1, E.SPEED] - 8.0) < 0.1
+
+
+def test_stops_at_the_end_of_a_braking_reference():
+    # 8 m/s braking at 2 m/s^2: stops after 4 s at x = 16 m, then stays
+    t = np.arange(1, 81) * DT
+    tc = np.minimum(t, 4.0)
+    x = 8.0 * tc - 0.5 * 2.0 * tc**2
+    ref = np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None]
+    out = track(_state(v=8.0), ref, 80)
+    assert abs(out[0, -1, E.X] - 16.0) < 0.3
+    assert out[0, -1, E.SPEED] < 0.05
+    assert np.all(np.diff(out[0, :, E.X]) >= -1e-12)  # never reverses
+
+
+def test_bicycle_constant_steer_is_a_circle_of_radius_l_over_tan():
+    p = VehicleParams()
+    steer = 0.2
+    radius = p.wheel_base_m / np.tan(steer)
+    model = KinematicBicycle(p)
+    s = _state(v=5.0, steer=steer)
+    pts = []
+    for _ in range(100):
+        s = model.step(s, 0.0, 0.0)
+        pts.append(s[0, :2].copy())
+    r = np.linalg.norm(np.array(pts) - [0.0, radius], axis=1)
+    np.testing.assert_allclose(r, radius, atol=1e-9)
+
+
+def test_bicycle_limits():
+    p = VehicleParams()
+    model = KinematicBicycle(p)
+    s = model.step(
+        np.repeat(_state(v=10.0), 3, 0), np.array([100.0, -100.0, 0.0]), np.array([5.0, -5.0, 0.0])
+    )
+    np.testing.assert_allclose(s[:, E.SPEED], [10.0 + p.max_accel * DT, 10.0 + p.max_decel * DT, 10.0])
+    np.testing.assert_allclose(s[:, E.STEER], [p.max_steer_rate * DT, -p.max_steer_rate * DT, 0.0])
+    # jerk: from 0 m/s^2 the acceleration can rise by max_jerk * dt per step
+    s2 = model.step(_state(v=10.0), np.array([3.0]), np.array([0.0]), prev_accel=np.array([0.0]))
+    np.testing.assert_allclose(s2[0, E.SPEED], 10.0 + p.max_jerk * DT * DT)
+    # no reversing, steering saturates
+    s3 = _state(v=0.2, steer=p.max_steer_rad)
+    s3 = model.step(s3, np.array([-6.0]), np.array([1.0]))
+    assert s3[0, E.SPEED] == 0.0 and s3[0, E.STEER] == pytest.approx(p.max_steer_rad)
+
+
+def test_batch_rows_are_independent():
+    ref_c = _circle_reference(20.0, 8.0, 60)
+    s = np.arange(1, 61) * DT * 8.0
+    ref_s = np.stack([s, np.zeros_like(s), np.zeros_like(s)], -1)[None]
+    both = track(np.concatenate([_state(v=8.0), _state(v=8.0)]), np.concatenate([ref_c, ref_s]), 40)
+    np.testing.assert_allclose(both[0], track(_state(v=8.0), ref_c, 40)[0])
+    np.testing.assert_allclose(both[1], track(_state(v=8.0), ref_s, 40)[0])
+
+
+def test_state_from_kinematics_inverts_yaw_rate():
+    p = VehicleParams()
+    s = state_from_kinematics(1.0, 2.0, 0.5, 8.0, 8.0 / 20.0, p)
+    assert s.shape == (1, len(E))
+    assert s[0, E.STEER] == pytest.approx(np.arctan(p.wheel_base_m / 20.0))
+
+
+@pytest.mark.parametrize(
+    ("state", "ref"),
+    [
+        (np.zeros((1, 4)), np.zeros((1, 5, 3))),
+        (np.zeros((1, 5)), np.zeros((2, 5, 3))),
+        (np.zeros((1, 5)), np.zeros((1, 1, 3))),
+    ],
+    ids=["state-columns", "batch-mismatch", "one-pose"],
+)
+def test_bad_shapes_raise(state, ref):
+    with pytest.raises(ValueError, match="state|reference"):
+        LQRTracker().control(state, ref)
+
+
+def test_params_checked():
+    with pytest.raises(ValueError, match="max_decel"):
+        VehicleParams(max_decel=1.0)
