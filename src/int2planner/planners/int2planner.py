@@ -1,0 +1,126 @@
+"""The learned planner: a trained Int2Planner behind the :class:`Planner` interface.
+
+Features come from the same :class:`FeatureBuilder` as in training; the most confident plan is
+returned in the global frame, and everything the model produced stays on :attr:`last` for
+inspection (all modes, their confidences, the intention points, the predictions).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from int2planner.features.batch import collate
+from int2planner.features.builder import EGO_ROW, FeatureBuilder, PlannerFeatures
+from int2planner.features.geometry import from_frame, wrap_angle
+from int2planner.model.io import load_model
+from int2planner.planners.base import Planner, PlannerInitialization, PlannerInput, Predictions, Trajectory
+
+
+@dataclass(frozen=True)
+class Int2PlannerOutputs:
+    """One step's model outputs, numpy, global frame [m] unless said.
+
+    - ``plans``: (Nq, Tf, 2) every ego mode; ``plan_scores``: (Nq,) softmax confidences (0 on
+      padded intention points); ``best``: index of the returned plan;
+    - ``ego_intention``: (Nq, 2) the intention points, ``ego_intention_valid``: (Nq,) bool;
+    - ``predictions``: (A', M, Tf, 2) other agents' modes or None; ``prediction_scores``: (A', M);
+      ``prediction_agents``: (A',) rows of the PlannerInput history they belong to;
+    - ``features``: the model inputs (ego frame) they were computed from.
+    """
+
+    plans: np.ndarray
+    plan_scores: np.ndarray
+    best: int
+    ego_intention: np.ndarray
+    ego_intention_valid: np.ndarray
+    predictions: np.ndarray | None
+    prediction_scores: np.ndarray | None
+    prediction_agents: np.ndarray
+    features: PlannerFeatures
+
+
+def plan_to_trajectory(plan_xy: np.ndarray, origin: np.ndarray) -> Trajectory:
+    """A global plan (Tf, 2) from the present pose ``origin`` (3,) -> :class:`Trajectory`; headings
+    follow the direction of motion (the last heading is kept while standing still)."""
+    xy = plan_xy.astype(np.float64)
+    step = xy - np.concatenate([origin[None, :2], xy[:-1]])
+    moving = np.einsum("ij,ij->i", step, step) > 1e-4  # moved more than 1 cm
+    heading = np.where(moving, np.arctan2(step[:, 1], step[:, 0]), np.nan)
+    heading = np.concatenate([[float(origin[2])], heading])
+    last = np.maximum.accumulate(np.where(np.isfinite(heading), np.arange(len(heading)), 0))
+    return Trajectory(np.concatenate([xy, wrap_angle(heading[last][1:])[:, None]], axis=1))
+
+
+class Int2Planner(Planner):
+    """Int2Planner from a run folder (``model.safetensors``, ``config.json``, ``intentions.npz``)."""
+
+    name = "int2planner"
+    needs_route = True
+
+    def __init__(self, checkpoint: Path | str, device: str = "cpu"):
+        loaded = load_model(checkpoint, map_location=device)
+        self.model = loaded.model.to(device).eval()
+        self.config = loaded.config
+        self.intentions = loaded.intentions
+        self.device = device
+        self.builder = FeatureBuilder(self.config.features, self.intentions)
+        self._init: PlannerInitialization | None = None
+        self.last: Int2PlannerOutputs | None = None
+        self._last_ids: np.ndarray | None = None
+
+    def initialize(self, initialization: PlannerInitialization) -> None:
+        self._init = initialization
+        self.last = None
+
+    @torch.inference_mode()
+    def infer(self, planner_input: PlannerInput) -> Int2PlannerOutputs:
+        """Run the model on one input; global-frame outputs (also kept on :attr:`last`)."""
+        if self._init is None:
+            raise RuntimeError("Int2Planner.compute_trajectory called before initialize")
+        feats = self.builder.build(self._init, planner_input)
+        batch = collate([feats]).to(self.device)
+        out = self.model(batch, all_iterations=False)
+        origin = feats.origin
+        plans = out.plans[-1][0].cpu().numpy()  # (Nq, Tf, 2) ego frame
+        scores = torch.softmax(out.plan_logits[-1][0], -1).cpu().numpy()
+        preds = pred_scores = None
+        n_rows = int(batch.agents.shape[1])
+        agents = feats.agent_index[EGO_ROW + 1 : n_rows]
+        if out.predictions is not None and out.prediction_logits is not None:
+            preds = from_frame(out.predictions[-1][0].cpu().numpy().astype(np.float64), origin)
+            pred_scores = torch.softmax(out.prediction_logits[-1][0], -1).cpu().numpy()
+            real = agents >= 0
+            preds, pred_scores, agents = preds[real], pred_scores[real], agents[real]
+        result = Int2PlannerOutputs(
+            plans=from_frame(plans.astype(np.float64), origin),
+            plan_scores=scores,
+            best=int(np.argmax(scores)),
+            ego_intention=from_frame(feats.ego_intention.astype(np.float64), origin),
+            ego_intention_valid=feats.ego_intention_valid,
+            predictions=preds,
+            prediction_scores=pred_scores,
+            prediction_agents=agents,
+            features=feats,
+        )
+        self.last = result
+        self._last_ids = planner_input.history.ids
+        return result
+
+    def last_predictions(self) -> Predictions | None:
+        """The other agents' modes of the last step (global frame), with softmax scores."""
+        r = self.last
+        if r is None or r.predictions is None or r.prediction_scores is None or self._last_ids is None:
+            return None
+        return Predictions(
+            agent_ids=self._last_ids[r.prediction_agents],
+            trajectories=r.predictions,
+            scores=r.prediction_scores,
+        )
+
+    def compute_trajectory(self, planner_input: PlannerInput) -> Trajectory:
+        result = self.infer(planner_input)
+        return plan_to_trajectory(result.plans[result.best], result.features.origin)

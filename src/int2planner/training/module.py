@@ -1,0 +1,65 @@
+"""The LightningModule: loss, AdamW, validation metrics; the network itself stays a plain nn.Module."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from torchmetrics import MeanMetric
+
+from int2planner.features.batch import FeatureBatch
+from int2planner.model.config import Int2PlannerConfig
+from int2planner.model.loss import int2planner_loss
+from int2planner.model.metrics import open_loop_metrics
+from int2planner.model.network import Int2PlannerModel
+
+METRIC_NAMES = ("plan_ade", "plan_fde", "cv_ade", "pred_minade6", "pred_minfde6")
+
+
+class Int2PlannerModule(pl.LightningModule):
+    """Trains :class:`Int2PlannerModel` with the paper's loss and AdamW (lr 1e-4, wd 0.01)."""
+
+    def __init__(self, config: dict[str, Any], lr: float = 1e-4, weight_decay: float = 0.01):
+        super().__init__()
+        # Plain JSON types only, so checkpoints load with torch.load(weights_only=True).
+        self.save_hyperparameters({"config": config, "lr": float(lr), "weight_decay": float(weight_decay)})
+        self.config = Int2PlannerConfig.from_dict(config)
+        self.model = Int2PlannerModel(self.config)
+        self.val_metrics = torch.nn.ModuleDict({name: MeanMetric() for name in METRIC_NAMES})
+
+    def forward(self, batch: FeatureBatch):  # type: ignore[override]
+        return self.model(batch)
+
+    def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
+        return (
+            batch.to(device)
+            if isinstance(batch, FeatureBatch)
+            else super().transfer_batch_to_device(batch, device, dataloader_idx)
+        )
+
+    def training_step(self, batch: FeatureBatch, batch_idx: int) -> torch.Tensor:
+        terms = int2planner_loss(self.model(batch, all_iterations=True), batch, self.config.loss)
+        b = batch.batch_size
+        self.log("train/loss", terms["loss"], prog_bar=True, batch_size=b)
+        self.log_dict({f"train/{k}": v for k, v in terms.items() if k != "loss"}, batch_size=b)
+        return terms["loss"]
+
+    def validation_step(self, batch: FeatureBatch, batch_idx: int) -> None:
+        out = self.model(batch, all_iterations=True)
+        terms = int2planner_loss(out, batch, self.config.loss)
+        self.log("val/loss", terms["loss"], batch_size=batch.batch_size, sync_dist=True)
+        for name, values in open_loop_metrics(out, batch).items():
+            if values.numel():
+                self.val_metrics[name].update(values)
+
+    def on_validation_epoch_end(self) -> None:
+        for name, metric in self.val_metrics.items():
+            if metric.update_count:
+                self.log(f"val/{name}", metric.compute(), prog_bar=name == "plan_ade")
+            metric.reset()
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.AdamW(
+            self.model.parameters(), lr=self.hparams["lr"], weight_decay=self.hparams["weight_decay"]
+        )

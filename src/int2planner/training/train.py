@@ -1,0 +1,227 @@
+"""Training runs: one folder per run, resumable, with the exported model at the end.
+
+Run folder layout::
+
+    RUN/config.json              the model config (the preset, resolved)
+    RUN/intentions.npz           cluster intention points (fitted on the training split or given)
+    RUN/checkpoints/last.ckpt    Lightning checkpoint (weights, optimizer, loop state); resumed from
+    RUN/logs/version_N/metrics.csv   CSV logs (one version per start)
+    RUN/model.safetensors        final weights (with config.json and intentions.npz: the model)
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from int2planner.errors import InputError
+from int2planner.features.intentions import IntentionPoints, fit_intention_points
+from int2planner.model.config import Int2PlannerConfig, get_preset
+from int2planner.model.io import CONFIG, INTENTIONS, WEIGHTS, save_model
+from int2planner.store import Dataset
+from int2planner.training.data import ScenarioStream, StreamPosition, make_loader, split_counts
+
+LAST_CKPT = "checkpoints/last.ckpt"
+PRECISIONS = ("32-true", "bf16-mixed")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of a training run (the CLI builds it; ``__post_init__`` checks the numbers)."""
+
+    data: Path
+    out: Path
+    preset: str = "cpu"
+    max_steps: int = 1000
+    devices: int = 1
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 0.01
+    num_workers: int = 1
+    val_every_n_steps: int = 500
+    val_batches: int = 20
+    checkpoint_every_n_steps: int = 200
+    seed: int = 0
+    accelerator: str = "cpu"
+    precision: str = "32-true"  # or "bf16-mixed": bf16 linear layers (AMX CPUs, GPUs), ~1.4x here
+    intentions: Path | None = None
+    intention_scenarios: int = 2000
+    train_split: str = "train"
+    val_split: str = "val"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("max_steps", "devices", "batch_size", "val_every_n_steps", "checkpoint_every_n_steps"):
+            if getattr(self, name) < 1:
+                raise InputError(f"--{name.replace('_', '-')}: {getattr(self, name)}, expected >= 1")
+        if self.num_workers < 0 or self.val_batches < 0:
+            raise InputError("--num-workers and --val-batches must be >= 0")
+        if self.precision not in PRECISIONS:
+            raise InputError(f"--precision {self.precision}: expected one of {', '.join(PRECISIONS)}")
+        if self.lr <= 0 or self.weight_decay < 0:
+            raise InputError(f"--lr {self.lr} must be > 0 and --weight-decay {self.weight_decay} >= 0")
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    run_dir: Path
+    global_step: int
+    weights: Path
+    metrics: dict[str, float]
+
+
+def _resolve_config(cfg: TrainConfig) -> Int2PlannerConfig:
+    try:
+        model_cfg = get_preset(cfg.preset)
+    except KeyError as e:
+        raise InputError(f"--preset {cfg.preset}: {e.args[0]}") from None
+    existing = cfg.out / CONFIG
+    if existing.is_file():
+        try:
+            old = Int2PlannerConfig.from_dict(json.loads(existing.read_text()))
+        except (json.JSONDecodeError, ValueError) as e:
+            raise InputError(f"{existing}: unreadable run config ({e})") from None
+        if old != model_cfg:
+            raise InputError(
+                f"--out {cfg.out}: holds a run of preset {old.name!r} with another config; "
+                "use a new --out or the same --preset to resume"
+            )
+    return model_cfg
+
+
+def _intentions(cfg: TrainConfig, model_cfg: Int2PlannerConfig, ds: Dataset) -> IntentionPoints:
+    path = cfg.out / INTENTIONS
+    if path.is_file():
+        pts = IntentionPoints.load(path)
+    elif cfg.intentions is not None:
+        if not cfg.intentions.is_file():
+            raise InputError(f"--intentions {cfg.intentions}: no such file")
+        pts = IntentionPoints.load(cfg.intentions)
+        shutil.copyfile(cfg.intentions, path)
+    else:
+        scenarios = itertools.islice(ds.iter(split=cfg.train_split), cfg.intention_scenarios)
+        fc = model_cfg.features
+        fitted, _ = fit_intention_points(
+            scenarios, fc.num_agent_modes, fc.num_ego_intentions, fc.future_steps
+        )
+        fitted.save(path)
+        pts = IntentionPoints.load(path)  # the stored (float32) values, as a resumed run sees them
+    fc = model_cfg.features
+    if pts.num_agent_modes != fc.num_agent_modes or pts.num_ego_modes != fc.num_ego_intentions:
+        raise InputError(
+            f"{path}: {pts.num_agent_modes} agent / {pts.num_ego_modes} ego modes, preset {model_cfg.name!r} "
+            f"needs {fc.num_agent_modes} / {fc.num_ego_intentions}"
+        )
+    return pts
+
+
+def _checkpoint_step(path: Path) -> int:
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    return int(ckpt.get("global_step", 0))
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Train (or resume) the run in ``cfg.out``; export the model when done."""
+    import lightning.pytorch as pl
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.loggers import CSVLogger
+
+    from int2planner.training.module import Int2PlannerModule
+
+    model_cfg = _resolve_config(cfg)
+    if not cfg.data.exists():
+        raise InputError(f"--data {cfg.data}: no such folder")
+    ds = Dataset(cfg.data)
+    if sum(split_counts(ds, cfg.train_split)) == 0:
+        raise InputError(f"--data {cfg.data}: no scenarios in the {cfg.train_split!r} split")
+    try:
+        cfg.out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {cfg.out}: cannot create ({e.strerror or e})") from None
+    (cfg.out / CONFIG).write_text(model_cfg.to_json())
+    intentions = _intentions(cfg, model_cfg, ds)
+
+    pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    last = cfg.out / LAST_CKPT
+    resume_step = _checkpoint_step(last) if last.is_file() else 0
+    train_stream = ScenarioStream(
+        cfg.data,
+        cfg.train_split,
+        model_cfg.features,
+        intentions,
+        infinite=True,
+        seed=cfg.seed,
+        batch_size=cfg.batch_size,
+        position=StreamPosition(consumed_batches=resume_step),
+    )
+    train_loader = make_loader(train_stream, cfg.batch_size, cfg.num_workers)
+    has_val = cfg.val_batches > 0 and sum(split_counts(ds, cfg.val_split)) > 0
+    val_loader = None
+    if has_val:
+        val_stream = ScenarioStream(cfg.data, cfg.val_split, model_cfg.features, intentions, infinite=False)
+        val_loader = make_loader(val_stream, cfg.batch_size, min(cfg.num_workers, 1))
+
+    module = Int2PlannerModule(model_cfg.to_dict(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    checkpoint = ModelCheckpoint(
+        dirpath=cfg.out / "checkpoints",
+        filename="step{step}",
+        every_n_train_steps=cfg.checkpoint_every_n_steps,
+        save_top_k=1,
+        save_last=True,
+        auto_insert_metric_name=False,
+    )
+    trainer = pl.Trainer(
+        accelerator=cfg.accelerator,
+        devices=cfg.devices,
+        precision=cfg.precision,
+        max_steps=cfg.max_steps,
+        max_epochs=-1,
+        logger=CSVLogger(cfg.out, name="logs"),
+        callbacks=[checkpoint],
+        val_check_interval=cfg.val_every_n_steps if has_val else None,
+        check_val_every_n_epoch=None,
+        limit_val_batches=cfg.val_batches if has_val else 0,
+        num_sanity_val_steps=0,
+        log_every_n_steps=min(50, cfg.max_steps),
+        enable_progress_bar=cfg.progress,
+        enable_model_summary=False,
+    )
+    trainer.fit(
+        module,
+        train_dataloaders=train_loader,
+        val_dataloaders=val_loader,
+        ckpt_path=last if last.is_file() else None,
+        weights_only=True,
+    )
+    trainer.save_checkpoint(last, weights_only=False)
+    metrics: dict[str, Any] = {k: float(v) for k, v in trainer.callback_metrics.items()}
+    weights = cfg.out / WEIGHTS
+    if trainer.is_global_zero:
+        weights = save_model(cfg.out, module.model, model_cfg, intentions)
+    return TrainResult(
+        run_dir=cfg.out, global_step=int(trainer.global_step), weights=weights, metrics=metrics
+    )
+
+
+def fit_intentions(
+    data: Path, out: Path, preset: str = "paper", max_scenarios: int = 20_000, split: str = "train"
+) -> dict[str, int]:
+    """Fit the cluster intention points of ``preset`` on ``split`` of ``data``; write ``out``."""
+    try:
+        fc = get_preset(preset).features
+    except KeyError as e:
+        raise InputError(f"--preset {preset}: {e.args[0]}") from None
+    ds = Dataset(data)
+    if sum(split_counts(ds, split)) == 0:
+        raise InputError(f"--data {data}: no scenarios in the {split!r} split")
+    scenarios = itertools.islice(ds.iter(split=split), max_scenarios)
+    pts, seen = fit_intention_points(scenarios, fc.num_agent_modes, fc.num_ego_intentions, fc.future_steps)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pts.save(out)
+    return seen

@@ -1,0 +1,174 @@
+"""Training: the tiny preset overfits; Lightning runs write checkpoints + safetensors and resume
+exactly; the data stream shards by reader and resumes where it stopped; bad input exits 2."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from int2planner.cli import main
+from int2planner.errors import InputError
+from int2planner.features import FeatureBuilder, IntentionPoints, collate
+from int2planner.model import Int2PlannerModel, get_preset, int2planner_loss
+from int2planner.store import DatasetWriter
+from int2planner.training import TrainConfig, train
+from int2planner.training.data import ScenarioStream, StreamPosition, make_loader
+from synthetic_scenes import make_scenario
+
+torch.set_num_threads(2)
+TINY = get_preset("tiny")
+
+
+def _write_dataset(root: Path, shards: int = 3, per_shard: int = 4, val: bool = True) -> Path:
+    w = DatasetWriter(root, source="synthetic", settings={"test": True})
+    first = make_scenario()
+    w.add_map(first.map)
+    n = 0
+    for k in range(shards):
+        scs, splits = [], []
+        for _ in range(per_shard):
+            scs.append(make_scenario(scenario_id=f"s{n}", seed=n))
+            splits.append("val" if val and n % 6 == 5 else "train")
+            n += 1
+        w.write_shard(scs, splits, unit=f"u{k}")
+    w.finish()
+    return root
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return _write_dataset(tmp_path_factory.mktemp("data") / "ds")
+
+
+def test_tiny_overfits_one_batch_within_seconds():
+    torch.manual_seed(0)
+    model = Int2PlannerModel(TINY)
+    builder = FeatureBuilder(TINY.features)
+    batch = collate([builder.build_sample(make_scenario(seed=s)) for s in range(4)])
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
+    start = time.perf_counter()
+    first = None
+    for _ in range(300):
+        loss = int2planner_loss(model(batch, all_iterations=True), batch)["loss"]
+        first = float(loss) if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if float(loss) * 10 <= first:
+            break
+    elapsed = time.perf_counter() - start
+    assert float(loss) * 10 <= first, f"loss {first:.2f} -> {float(loss):.2f}"
+    assert elapsed < 30.0
+
+
+def _cfg(data: Path, out: Path, steps: int) -> TrainConfig:
+    return TrainConfig(
+        data=data,
+        out=out,
+        preset="tiny",
+        max_steps=steps,
+        batch_size=2,
+        num_workers=0,
+        val_every_n_steps=2,
+        val_batches=1,
+        checkpoint_every_n_steps=2,
+        progress=False,
+    )
+
+
+def test_lightning_run_writes_checkpoint_and_safetensors_and_resumes_exactly(dataset, tmp_path):
+    straight = train(_cfg(dataset, tmp_path / "straight", 4))
+    assert straight.global_step == 4
+    first = train(_cfg(dataset, tmp_path / "resumed", 2))
+    run = tmp_path / "resumed"
+    assert first.global_step == 2
+    assert (run / "checkpoints" / "last.ckpt").is_file()
+    assert (run / "model.safetensors").is_file() and (run / "config.json").is_file()
+    assert (run / "intentions.npz").is_file()
+    assert list((run / "logs").glob("version_*/metrics.csv"))
+    assert "val/plan_ade" in first.metrics and "val/cv_ade" in first.metrics
+    ckpt = torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)
+    assert ckpt["global_step"] == 2
+    after_two = load_file(str(run / "model.safetensors"))
+
+    second = train(_cfg(dataset, run, 4))
+    assert second.global_step == 4
+    resumed, direct = load_file(str(run / "model.safetensors")), load_file(str(straight.weights))
+    assert any(not torch.equal(after_two[k], resumed[k]) for k in resumed)  # it trained on
+    for k in direct:
+        torch.testing.assert_close(resumed[k], direct[k], rtol=1e-5, atol=1e-6, msg=k)
+
+
+def _ids(stream: ScenarioStream, n: int) -> list[float]:
+    """The first ``n`` samples of a stream, identified by the ego's initial x."""
+    out = []
+    for feats, _ in stream:
+        out.append(round(float(feats.origin[0]), 6))
+        if len(out) == n:
+            break
+    return out
+
+
+def test_stream_is_infinite_deterministic_and_resumes_where_it_stopped(dataset):
+    pts = IntentionPoints.default(TINY.features.num_agent_modes, TINY.features.num_ego_intentions)
+
+    def stream(consumed: int = 0) -> ScenarioStream:
+        return ScenarioStream(
+            dataset, "train", TINY.features, pts, infinite=True, seed=3, batch_size=2,
+            position=StreamPosition(consumed),
+        )  # fmt: skip
+
+    full = _ids(stream(), 24)  # 10 training scenarios: more than two passes
+    assert len(set(full[:10])) == 10  # one pass visits every training scenario once
+    assert full[:10] != full[10:20]  # the next pass is shuffled anew
+    assert _ids(stream(), 24) == full
+    assert _ids(stream(consumed=3), 18) == full[6:]  # 3 batches of 2 were consumed
+
+
+def test_validation_stream_is_one_ordered_pass(dataset):
+    pts = IntentionPoints.default(TINY.features.num_agent_modes, TINY.features.num_ego_intentions)
+    val = ScenarioStream(dataset, "val", TINY.features, pts, infinite=False)
+    assert len(list(val)) == 2
+
+
+def test_bad_input_is_an_input_error(tmp_path, dataset):
+    with pytest.raises(InputError, match="--data"):
+        train(_cfg(tmp_path / "missing", tmp_path / "run", 1))
+    with pytest.raises(InputError, match="--preset"):
+        train(TrainConfig(data=dataset, out=tmp_path / "run", preset="huge"))
+    empty = _write_dataset(tmp_path / "empty", shards=1, per_shard=1, val=False)
+    with pytest.raises(InputError, match="no scenarios in the 'val' split"):
+        train(TrainConfig(data=empty, out=tmp_path / "run2", preset="tiny", train_split="val"))
+    assert main(["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r")]) == 2
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--preset", "huge"]) == 2
+
+
+def test_fit_intentions_command(dataset, tmp_path):
+    out = tmp_path / "points.npz"
+    assert main(["fit-intentions", "--data", str(dataset), "--out", str(out), "--preset", "tiny"]) == 0
+    pts = IntentionPoints.load(out)
+    assert pts.agent.shape == (7, TINY.features.num_agent_modes, 2)
+    assert pts.ego.shape == (TINY.features.num_ego_intentions, 2)
+
+
+def test_resume_with_two_loader_workers_continues_the_same_batches(dataset):
+    pts = IntentionPoints.default(TINY.features.num_agent_modes, TINY.features.num_ego_intentions)
+
+    def batches(consumed: int, n: int) -> list[list[float]]:
+        stream = ScenarioStream(
+            dataset, "train", TINY.features, pts, infinite=True, seed=5, batch_size=2,
+            position=StreamPosition(consumed),
+        )  # fmt: skip
+        out = []
+        for batch in make_loader(stream, batch_size=2, num_workers=2):
+            out.append([round(float(x), 6) for x in batch.origin[:, 0]])
+            if len(out) == n:
+                break
+        return out
+
+    full = batches(0, 7)
+    assert batches(3, 4) == full[3:]
