@@ -34,8 +34,24 @@ RSS_WRAPPER = (
 
 def _generate(out: Path, scenarios: int, workers: int) -> tuple[float, int]:
     """Wall time [s] and peak RSS [KB] of one generate run (its own process and workers)."""
-    cmd = [sys.executable, "-c", RSS_WRAPPER, "generate", "--out", str(out), "--network", "grid",
-           "--seed", "0", "--scenarios", str(scenarios), "--workers", str(workers), "--quiet", "--overwrite"]
+    cmd = [
+        sys.executable,
+        "-c",
+        RSS_WRAPPER,
+        "generate",
+        "--out",
+        str(out),
+        "--network",
+        "grid",
+        "--seed",
+        "0",
+        "--scenarios",
+        str(scenarios),
+        "--workers",
+        str(workers),
+        "--quiet",
+        "--overwrite",
+    ]
     t = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
     wall = time.perf_counter() - t
@@ -59,9 +75,25 @@ def main() -> None:
         routes = ",".join(str(f) for f in files if not f.name.endswith(".add.xml"))
         end = cfg.warmup_s + cfg.record_s + 1.0
         t = time.perf_counter()
-        subprocess.run([binary("sumo"), "-n", str(net_path), "--additional-files", add, "-r", routes,
-                        "--begin", "0", "--end", f"{end:.1f}", *sumo_options(0)],
-                       check=True, capture_output=True, env=sumo_env())
+        subprocess.run(
+            [
+                binary("sumo"),
+                "-n",
+                str(net_path),
+                "--additional-files",
+                add,
+                "-r",
+                routes,
+                "--begin",
+                "0",
+                "--end",
+                f"{end:.1f}",
+                *sumo_options(0),
+            ],
+            check=True,
+            capture_output=True,
+            env=sumo_env(),
+        )
         res["bare_sumo_s"] = time.perf_counter() - t
         t = time.perf_counter()
         rec = record_run(net_path, files, net, 0, cfg.warmup_s, cfg.record_s)

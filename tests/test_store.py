@@ -139,7 +139,9 @@ def test_maps_of_single_logs_live_inside_their_shard(tmp_path):
     import dataclasses
 
     src = _scenarios(3)
-    src = [dataclasses.replace(s, map=dataclasses.replace(s.map, map_id=f"log{k}")) for k, s in enumerate(src)]
+    src = [
+        dataclasses.replace(s, map=dataclasses.replace(s.map, map_id=f"log{k}")) for k, s in enumerate(src)
+    ]
     w = DatasetWriter(tmp_path / "ds", source="test", settings={})
     w.write_shard(src, ["train"] * 3, unit="u0")  # no add_map: maps go inline
     w.finish()

@@ -1,0 +1,264 @@
+"""``int2planner simulate``: closed-loop episodes over a dataset, in parallel, resumable.
+
+Each scenario is one unit of work. Workers are processes (spawn context: one libsumo per process)
+or Ray tasks (``ray_address``); each builds its planner once and reads scenarios and networks
+from the dataset folder itself (with Ray, the folder must be reachable from every node). Every
+finished scenario (scored or failed) is appended as one JSON line to ``OUT.partial.jsonl`` next
+to the output; a rerun with the same settings skips the scenarios listed there. The final JSON
+(DESIGN §9) is written atomically and the sidecar removed.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from int2planner.errors import InputError
+from int2planner.metrics.closed_loop import MetricName
+from int2planner.planners.base import Planner
+from int2planner.simulation.episode import EpisodeConfig, PlannerError, run_episode, score_result
+from int2planner.simulation.world import Mode, SumoError
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """How a worker builds the planner: a registry name (``make_planner``) or ``module:factory``."""
+
+    name: str
+    checkpoint: str | None = None
+
+    def build(self) -> Planner:
+        if ":" in self.name:
+            module, attr = self.name.split(":", 1)
+            factory = getattr(importlib.import_module(module), attr)
+            return factory() if self.checkpoint is None else factory(self.checkpoint)
+        from int2planner.planners.registry import make_planner
+
+        return make_planner(self.name, checkpoint=self.checkpoint)
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """Settings of a ``simulate`` run (``workers`` and ``ray_address`` change speed, not results)."""
+
+    data: Path
+    planner: PlannerSpec
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+    workers: int = 1
+    ray_address: str | None = None
+    scenario_ids: tuple[str, ...] | None = None  # default: every scenario of the dataset
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise InputError(f"--workers {self.workers}: must be at least 1")
+
+    def header(self) -> dict[str, Any]:
+        """What must match for a sidecar to be resumed."""
+        return {
+            "data": str(Path(self.data).resolve()),
+            "planner": self.planner.name,
+            "checkpoint": self.planner.checkpoint,
+            "mode": str(self.episode.mode),
+            "max_steps": self.episode.max_steps,
+            "step_budget_s": self.episode.step_budget_s,
+        }
+
+
+# -- one scenario (runs in a worker) --------------------------------------------------------------
+
+_STATE: dict[str, Any] = {}
+
+
+def _worker_state(data: str, spec: PlannerSpec) -> tuple[Any, Planner]:
+    from int2planner.store import Dataset
+
+    key = (data, spec)
+    if _STATE.get("key") != key:
+        _STATE.clear()
+        _STATE["key"] = key
+        _STATE["ds"] = Dataset(data)
+        _STATE["planner"] = spec.build()
+    return _STATE["ds"], _STATE["planner"]
+
+
+def simulate_one(data: str, scenario_id: str, spec: PlannerSpec, episode: EpisodeConfig) -> dict[str, Any]:
+    """The result entry of one scenario; failures are returned as ``{"id", "error"}``."""
+    t0 = time.perf_counter()
+    types: list[str] = []
+    try:
+        ds, planner = _worker_state(data, spec)
+        scenario = ds.get(scenario_id)
+        types = list(scenario.types)
+        net = ds.map_file(scenario.map.map_id, ".net.xml.gz")
+        if not net.exists():
+            raise SumoError(f"no SUMO network stored for map {scenario.map.map_id}")
+        result = run_episode(scenario, net, planner, episode)
+        entry = {"id": scenario_id, "types": types, **score_result(result)}
+    except PlannerError as e:
+        return {"id": scenario_id, "types": types, "error": f"planner: {e}"}
+    except SumoError as e:
+        return {"id": scenario_id, "types": types, "error": f"sumo: {e}"}
+    except Exception as e:  # a bug or bad data: the run goes on, the scenario scores 0
+        tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
+        return {"id": scenario_id, "types": types, "error": f"internal: {type(e).__name__}: {e} ({tb})"}
+    entry["wall_s"] = round(time.perf_counter() - t0, 4)
+    return entry
+
+
+# -- sidecar --------------------------------------------------------------------------------------
+
+
+def sidecar_path(out: Path) -> Path:
+    return out.with_name(out.name + ".partial.jsonl")
+
+
+def _append_line(path: Path, record: dict[str, Any]) -> None:
+    """Append one JSON line with a single write (O_APPEND) and fsync."""
+    data = (json.dumps(record, allow_nan=False) + "\n").encode()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    try:
+        os.write(fd, data)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def read_sidecar(path: Path, header: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Finished entries by id; a torn last line (killed writer) is ignored."""
+    if not path.exists():
+        return {}
+    done: dict[str, dict[str, Any]] = {}
+    lines = path.read_bytes().splitlines()
+    for k, line in enumerate(lines):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if k == 0:
+            if rec.get("header") != header:
+                raise InputError(f"{path}: left by a run with other settings; delete it to start over")
+            continue
+        if isinstance(rec, dict) and "id" in rec:
+            done[rec["id"]] = rec
+    return done
+
+
+# -- the run --------------------------------------------------------------------------------------
+
+
+def _aggregate(config: SimulateConfig, entries: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
+    ok = [e for e in entries if "error" not in e]
+    failed = [{"id": e["id"], "error": e["error"]} for e in entries if "error" in e]
+    n = len(entries)
+    metrics = {str(m): (float(np.mean([e[m] for e in ok])) if ok else None) for m in MetricName}
+    steps = sum(int(e.get("steps", 0)) for e in ok)
+    timing: dict[str, float] = {}
+    for e in ok:
+        for k, v in e.get("timing", {}).items():
+            timing[k] = timing.get(k, 0.0) + v
+    total = sum(timing.values())
+    return {
+        "planner": config.planner.name,
+        "mode": str(config.episode.mode),
+        "scenarios": n,
+        "score": float(sum(e["score"] for e in ok) / n) if n else 0.0,
+        "metrics": metrics,
+        "per_scenario": ok,
+        "failed": failed,
+        "wall_s": round(wall_s, 3),
+        "steps_per_s": round(steps / wall_s, 2) if wall_s > 0 else None,
+        "time_share": {k: round(v / total, 4) for k, v in timing.items()} if total > 0 else {},
+        "settings": {**config.header(), "workers": config.workers, "ray": config.ray_address},
+    }
+
+
+def _atomic_write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False))
+    os.replace(tmp, path)
+
+
+def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) -> dict[str, Any]:
+    """Simulate every scenario (resuming from ``out``'s sidecar), write and return the JSON."""
+    from int2planner.store import Dataset
+
+    out = Path(out)
+    ds = Dataset(config.data)
+    all_ids = ds.ids()
+    ids = list(config.scenario_ids) if config.scenario_ids is not None else all_ids
+    unknown = sorted(set(ids) - set(all_ids))
+    if unknown:
+        raise InputError(f"--split: {len(unknown)} scenario id(s) not in {config.data}, e.g. {unknown[0]}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    side = sidecar_path(out)
+    header = config.header()
+    done = read_sidecar(side, header)
+    if not side.exists():
+        _append_line(side, {"header": header})
+    todo = [i for i in ids if i not in done]
+    t0 = time.perf_counter()
+    data = str(Path(config.data).resolve())
+
+    def record(entry: dict[str, Any]) -> None:
+        _append_line(side, entry)
+        done[entry["id"]] = entry
+        if progress:
+            status = f"error: {entry['error']}" if "error" in entry else f"score {entry['score']:.3f}"
+            print(f"[{len(done)}/{len(ids)}] {entry['id']}: {status}", flush=True)
+
+    if config.ray_address is not None:
+        _run_ray(config, data, todo, record)
+    elif config.workers == 1:
+        for sid in todo:
+            record(simulate_one(data, sid, config.planner, config.episode))
+    else:
+        with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(simulate_one, data, sid, config.planner, config.episode) for sid in todo]
+            for fut in as_completed(futures):
+                record(fut.result())
+    wall = time.perf_counter() - t0
+    result = _aggregate(config, [done[i] for i in ids], wall)
+    _atomic_write_json(out, result)
+    side.unlink(missing_ok=True)
+    return result
+
+
+def _run_ray(config: SimulateConfig, data: str, todo: list[str], record) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--ray: ray is not installed (pip install 'int2planner[ray]')") from None
+    started = False
+    if not ray.is_initialized():
+        address = None if config.ray_address in ("", "local") else config.ray_address
+        ray.init(address=address, num_cpus=config.workers if address is None else None, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(simulate_one)
+        pending = [remote.remote(data, sid, config.planner, config.episode) for sid in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            record(ray.get(ready[0]))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def mode_of(text: str) -> Mode:
+    try:
+        return Mode(text)
+    except ValueError:
+        raise InputError(f"--mode {text}: expected nonreactive or reactive") from None
+
+
+__all__ = ["PlannerSpec", "SimulateConfig", "asdict", "run_simulation", "simulate_one"]

@@ -1,0 +1,219 @@
+"""Known-answer tests of the closed-loop metrics on hand-made scenes (tests/scenes.py road map)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from int2planner.metrics.closed_loop import EpisodeContext, EpisodeLog, combine, score_episode
+from int2planner.metrics.closed_loop.collisions import (
+    CollisionType,
+    find_collisions,
+    no_ego_at_fault_collisions,
+)
+from int2planner.metrics.closed_loop.comfort import ego_is_comfortable
+from int2planner.metrics.closed_loop.drivable_area import (
+    drivable_area_compliance,
+    max_corner_distance_outside,
+)
+from int2planner.metrics.closed_loop.driving_direction import driving_direction_compliance, max_wrong_way_m
+from int2planner.metrics.closed_loop.geometry import box_corners, boxes_overlap
+from int2planner.metrics.closed_loop.progress import ego_is_making_progress, progress_ratio
+from int2planner.metrics.closed_loop.speed_limit import speed_limit_compliance
+from int2planner.metrics.closed_loop.ttc import time_to_collision, time_to_collision_within_bound
+from int2planner.scenario.containers import AgentTracks
+from int2planner.scenario.types import AgentState, AgentType
+from scenes import road_map
+
+MAP = road_map()
+F = 151  # 15 s
+
+
+def drive(x0: float, y: float, speeds, heading: float = 0.0) -> np.ndarray:
+    """(F, S) states along a straight line at per-frame speeds (scalar or (F,)) [m/s]."""
+    v = np.broadcast_to(np.asarray(speeds, float), (F,)).copy()
+    d = np.concatenate([[0.0], np.cumsum(v[:-1] * 0.1)])
+    st = np.zeros((F, len(AgentState)))
+    st[:, AgentState.X] = x0 + d * np.cos(heading)
+    st[:, AgentState.Y] = y + d * np.sin(heading)
+    st[:, AgentState.HEADING] = heading
+    st[:, AgentState.VX] = v * np.cos(heading)
+    st[:, AgentState.VY] = v * np.sin(heading)
+    return st
+
+
+def episode(ego, others=(), expert=None, route=("A_0", ":J_0", "B_0")) -> EpisodeContext:
+    others = list(others)
+    n = len(others)
+    agents = AgentTracks(
+        ids=np.array([f"a{i}" for i in range(n)], dtype="<U8"),
+        types=np.array([o[1] for o in others], np.int8),
+        length=np.array([o[2] for o in others], np.float32),
+        width=np.array([o[3] for o in others], np.float32),
+        states=np.stack([o[0] for o in others]) if n else np.zeros((0, len(ego), len(AgentState))),
+        valid=np.ones((n, len(ego)), bool),
+    )
+    log = EpisodeLog(
+        ego=ego,
+        ego_length=4.5,
+        ego_width=1.9,
+        agents=agents,
+        expert=ego if expert is None else expert,
+        route=np.array([MAP.lane_index[r] for r in route]),
+        map=MAP,
+    )
+    return EpisodeContext(log)
+
+
+def test_boxes_overlap_known_cases():
+    a = box_corners(np.zeros(2), np.array(0.0), 4.0, 2.0)
+    b_far = box_corners(np.array([4.1, 0.0]), np.array(0.0), 4.0, 2.0)
+    b_touch = box_corners(np.array([4.0, 0.0]), np.array(0.0), 4.0, 2.0)
+    # a diamond (square at 45 deg, half-diagonal 1.414) whose lowest corner is at y = 1.09 > 1
+    b_rot = box_corners(np.array([0.0, 2.5]), np.array(np.pi / 4), 2.0, 2.0)
+    assert not boxes_overlap(a, b_far) and boxes_overlap(a, b_touch)
+    assert not boxes_overlap(a, b_rot)
+    assert boxes_overlap(a, box_corners(np.array([2.5, 1.5]), np.array(np.pi / 4), 2.0, 2.0))
+
+
+def test_head_on_collision_is_at_fault():
+    ego = drive(10, 0, 10.0)
+    other = drive(60, 0, 10.0, heading=np.pi)
+    ctx = episode(ego, [(other, AgentType.CAR, 4.5, 1.9)])
+    (c,) = find_collisions(ctx)
+    assert c.kind == CollisionType.ACTIVE_FRONT and c.at_fault
+    assert c.frame == 23  # gap 45.5 m closed at 20 m/s: first overlap at 2.3 s (45.5 - 46 <= 0 at 2.3 s)
+    assert no_ego_at_fault_collisions(ctx) == 0.0
+
+
+def test_rear_ended_while_stopped_is_not_at_fault_and_counts_once():
+    ego = drive(50, 0, 0.0)
+    other = drive(20, 0, 10.0)  # drives through the ego: overlaps over many frames
+    ctx = episode(ego, [(other, AgentType.CAR, 4.5, 1.9)])
+    (c,) = find_collisions(ctx)
+    assert c.kind == CollisionType.STOPPED_EGO and not c.at_fault
+    assert no_ego_at_fault_collisions(ctx) == 1.0
+
+
+def test_rear_ended_while_moving_is_not_at_fault():
+    ctx = episode(drive(50, 0, 5.0), [(drive(20, 0, 10.0), AgentType.CAR, 4.5, 1.9)])
+    (c,) = find_collisions(ctx)
+    assert c.kind == CollisionType.ACTIVE_REAR and not c.at_fault
+
+
+@pytest.mark.parametrize(
+    ("ego_y", "other_y", "at_fault"),
+    [(1.75, 3.6, True), (0.0, 1.8, False)],
+    ids=["straddling-two-lanes", "within-own-lane"],
+)
+def test_lateral_collision_at_fault_only_between_lanes(ego_y, other_y, at_fault):
+    # side by side, the other 1.5 m further back: its front is behind the ego's front bumper
+    ctx = episode(drive(30, ego_y, 10.0), [(drive(28.5, other_y, 10.0), AgentType.CAR, 4.5, 1.9)])
+    (c,) = find_collisions(ctx)
+    assert c.kind == CollisionType.ACTIVE_LATERAL and c.at_fault == at_fault
+    assert no_ego_at_fault_collisions(ctx) == (0.0 if at_fault else 1.0)
+
+
+def test_collision_classes_and_thresholds():
+    """One at-fault hit of a static object is allowed once (0.5), a pedestrian not at all (0)."""
+    ego = drive(10, 0, 10.0)
+    barrier = drive(40, 0, 0.0)
+    ctx = episode(ego, [(barrier, AgentType.STATIC, 0.5, 0.5)])
+    assert find_collisions(ctx)[0].kind == CollisionType.STOPPED_TRACK
+    assert no_ego_at_fault_collisions(ctx) == 0.5
+    ctx = episode(ego, [(barrier, AgentType.PEDESTRIAN, 0.5, 0.5)])
+    assert no_ego_at_fault_collisions(ctx) == 0.0
+
+
+@pytest.mark.parametrize(("outside_m", "expected"), [(0.4, 0.0), (0.2, 1.0)], ids=["0.4m-off", "0.2m-off"])
+def test_drivable_area(outside_m, expected):
+    y = -1.75 - outside_m + 1.9 / 2  # right corners outside the right boundary of A_0 by outside_m
+    ctx = episode(drive(30, y, 1.0))
+    assert max_corner_distance_outside(ctx) == pytest.approx(outside_m, abs=1e-6)
+    assert drivable_area_compliance(ctx) == expected
+
+
+def test_speed_limit_three_over_for_five_of_fifteen_seconds():
+    speeds = np.where(np.arange(F) < 50, 13.9 + 3.0, 5.0)  # 50 frames (5 s) 3 m/s over 13.9 m/s
+    ctx = episode(drive(5, 0, speeds))
+    expected = 1 - (3.0 * 50 * 0.1) / (2.23 * 15.0)  # 0.5516
+    assert speed_limit_compliance(ctx) == pytest.approx(expected, abs=1e-4)
+    assert speed_limit_compliance(episode(drive(5, 0, 13.0))) == 1.0
+
+
+def test_progress_ratio_known_cases():
+    expert = drive(5, 0, 8.0)  # 119.2 m along A_0 -> :J_0 -> B_0
+    ratio, ego_m, expert_m = progress_ratio(episode(drive(5, 0, 4.0), expert=expert))
+    assert expert_m == pytest.approx(8.0 * 15, abs=0.01) and ego_m == pytest.approx(60.0, abs=0.01)
+    assert ratio == pytest.approx(0.5, abs=1e-3)
+    stopped = episode(drive(5, 0, 0.0), expert=expert)
+    assert progress_ratio(stopped)[0] == pytest.approx(2.0 / 120.0, abs=1e-3)
+    assert ego_is_making_progress(stopped) == 0.0
+    both_stopped = episode(drive(5, 0, 0.0), expert=drive(5, 0, 0.0))
+    assert progress_ratio(both_stopped)[0] == 1.0
+
+
+def test_progress_along_a_lane_change_route():
+    """A lane change onto the parallel lane does not restart the station count."""
+    expert = drive(5, 0, 8.0)
+    ego = drive(5, 0, 8.0)
+    ego[:, AgentState.Y] = np.clip(np.arange(F) * 0.05, 0, 3.5)  # drifts onto A_1 over 7 s
+    ratio, ego_m, _ = progress_ratio(episode(ego, expert=expert, route=("A_0", "A_1", ":J_1", "B_1")))
+    assert ego_m == pytest.approx(120.0, abs=0.5) and ratio == pytest.approx(1.0)
+
+
+def test_comfort_known_cases():
+    assert ego_is_comfortable(episode(drive(5, 0, 10.0))) == 1.0
+    braking = np.maximum(14.0 - 6.0 * np.arange(F) * 0.1, 0.0)  # -6 m/s^2 < -4.05
+    assert ego_is_comfortable(episode(drive(5, 0, braking))) == 0.0
+    gentle = np.maximum(14.0 - 1.0 * np.arange(F) * 0.1, 0.0)
+    assert ego_is_comfortable(episode(drive(5, 0, gentle))) == 1.0
+
+
+def test_ttc_known_cases():
+    ego = drive(10, 0, 10.0)[:11]
+    gap = 7.95  # bumper to bumper: closed at 10 m/s in 0.795 s -> first projected overlap at 0.8 s
+    lead = drive(10 + 4.5 + gap, 0, 0.0)[:11]
+    ctx = episode(ego, [(lead, AgentType.CAR, 4.5, 1.9)], expert=ego)
+    ttc = time_to_collision(ctx, find_collisions(ctx))
+    assert ttc[0] == pytest.approx(0.8)
+    assert time_to_collision_within_bound(ctx, find_collisions(ctx)) == 0.0
+    far = drive(10 + 60, 0, 0.0)[:11]
+    ctx = episode(ego, [(far, AgentType.CAR, 4.5, 1.9)], expert=ego)
+    assert np.all(np.isinf(time_to_collision(ctx, []))) and time_to_collision_within_bound(ctx, []) == 1.0
+    behind = drive(-20, 0, 10.0)[:11]  # a follower at the same speed is never relevant
+    ctx = episode(ego, [(behind, AgentType.CAR, 4.5, 1.9)], expert=ego)
+    assert time_to_collision_within_bound(ctx, []) == 1.0
+
+
+@pytest.mark.parametrize(
+    ("speed", "expected"), [(5.0, 0.5), (8.0, 0.0), (-1.0, 1.0)], ids=["5m", "8m", "fwd"]
+)
+def test_driving_direction(speed, expected):
+    # westbound (against A_0's direction) for the whole episode, or forwards
+    ego = drive(90, 0, speed, heading=np.pi) if speed > 0 else drive(5, 0, 5.0)
+    ctx = episode(ego)
+    if speed > 0:
+        # nuPlan sums the last n + 1 = 11 per-frame progress values (1.1 s of motion)
+        assert max_wrong_way_m(ctx) == pytest.approx(speed * 1.1, abs=1e-6)
+    assert driving_direction_compliance(ctx) == expected
+
+
+def test_combined_score():
+    metrics = dict.fromkeys(
+        [
+            "no_ego_at_fault_collisions",
+            "drivable_area_compliance",
+            "driving_direction_compliance",
+            "ego_is_making_progress",
+            "ego_progress",
+            "time_to_collision_within_bound",
+            "speed_limit_compliance",
+            "ego_is_comfortable",
+        ],
+        1.0,
+    )
+    assert combine({**metrics, "ego_progress": 0.5}) == pytest.approx((5 * 0.5 + 5 + 4 + 2) / 16)
+    assert combine({**metrics, "no_ego_at_fault_collisions": 0.5}) == pytest.approx(0.5)
+    s = score_episode(episode(drive(5, 0, 8.0)).log)
+    assert s.score == pytest.approx(1.0) and set(s.metrics) == set(metrics)

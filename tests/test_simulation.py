@@ -1,0 +1,219 @@
+"""Closed-loop simulation in SUMO: log replay scores high, reactive mode runs, failures are
+recorded, interrupted runs resume, workers and Ray give the same results, splits."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from int2planner.cli import main
+from int2planner.planners.base import Planner, Trajectory
+from int2planner.planners.simple import LogReplayPlanner
+from int2planner.simulation.episode import EpisodeConfig
+from int2planner.simulation.runner import PlannerSpec, SimulateConfig, run_simulation, sidecar_path
+
+pytestmark = pytest.mark.sumo
+
+METRIC_KEYS = {
+    "no_ego_at_fault_collisions",
+    "drivable_area_compliance",
+    "driving_direction_compliance",
+    "ego_is_making_progress",
+    "ego_progress",
+    "time_to_collision_within_bound",
+    "speed_limit_compliance",
+    "ego_is_comfortable",
+}
+
+
+@pytest.fixture(scope="module")
+def cl_ds(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cl") / "ds"
+    args = ["generate", "--out", str(out), "--network", "grid", "--seed", "4", "--scenarios", "3"]
+    args += ["--horizon-s", "15", "--grid-size", "3", "--warmup-s", "40", "--record-s", "60", "--quiet"]
+    assert main(args) == 0
+    return out
+
+
+class RaisingPlanner(Planner):
+    def initialize(self, initialization) -> None:
+        pass
+
+    def compute_trajectory(self, planner_input) -> Trajectory:
+        raise RuntimeError("boom")
+
+
+class NaNPlanner(RaisingPlanner):
+    def compute_trajectory(self, planner_input) -> Trajectory:
+        t = Trajectory.__new__(Trajectory)  # bypasses the container's own validation
+        object.__setattr__(t, "poses", np.full((80, 3), np.nan))
+        object.__setattr__(t, "dt", 0.1)
+        return t
+
+
+class EmptyPlanner(RaisingPlanner):
+    def compute_trajectory(self, planner_input) -> Trajectory:
+        return Trajectory(np.zeros((0, 3)))
+
+
+class SlowPlanner(LogReplayPlanner):
+    def compute_trajectory(self, planner_input) -> Trajectory:
+        time.sleep(0.06)
+        return super().compute_trajectory(planner_input)
+
+
+CALLS = {"n": 0}
+
+
+class InterruptSecond(LogReplayPlanner):
+    """Log replay that interrupts the run (like Ctrl-C) when the second scenario starts."""
+
+    def initialize(self, initialization) -> None:
+        CALLS["n"] += 1
+        if CALLS["n"] == 2:
+            raise KeyboardInterrupt
+        super().initialize(initialization)
+
+
+def _run(ds, out, planner="log_replay", mode="nonreactive", extra=()):
+    args = ["simulate", "--data", str(ds), "--planner", planner, "--mode", mode, "--out", str(out), "--quiet"]
+    assert main([*args, *extra]) == 0
+    return json.loads(out.read_text())
+
+
+def test_log_replay_nonreactive_scores_high(cl_ds, tmp_path):
+    r = _run(cl_ds, tmp_path / "lr.json")
+    assert r["planner"] == "log_replay" and r["mode"] == "nonreactive" and r["scenarios"] == 3
+    assert set(r["metrics"]) == METRIC_KEYS and r["failed"] == []
+    assert {"id", "types", "score", *METRIC_KEYS} <= set(r["per_scenario"][0])
+    assert r["score"] >= 0.9, r["per_scenario"]
+    assert all(e["steps"] == 150 for e in r["per_scenario"])
+    assert (
+        r["metrics"]["no_ego_at_fault_collisions"] == 1.0 and r["metrics"]["drivable_area_compliance"] == 1.0
+    )
+    assert r["wall_s"] > 0 and r["steps_per_s"] > 0
+    assert not sidecar_path(tmp_path / "lr.json").exists()
+
+
+def test_reactive_mode_runs(cl_ds, tmp_path):
+    r = _run(cl_ds, tmp_path / "r.json", mode="reactive", extra=["--max-steps", "60"])
+    assert r["mode"] == "reactive" and r["failed"] == [] and r["scenarios"] == 3
+    assert 0.0 <= r["score"] <= 1.0
+    assert all(e["steps"] == 60 for e in r["per_scenario"])
+    cv = _run(
+        cl_ds, tmp_path / "cv.json", planner="constant_velocity", mode="reactive", extra=["--limit", "1"]
+    )
+    assert cv["failed"] == [] and cv["per_scenario"][0]["steps"] == 150
+
+
+@pytest.mark.parametrize(
+    ("planner", "reason"),
+    [
+        ("test_simulation:RaisingPlanner", "RuntimeError: boom"),
+        ("test_simulation:NaNPlanner", "non-finite"),
+        ("test_simulation:EmptyPlanner", "empty trajectory"),
+        ("test_simulation:SlowPlanner", "over the budget"),
+    ],
+    ids=["raises", "nan", "empty", "too-slow"],
+)
+def test_failing_planner_is_recorded(cl_ds, tmp_path, planner, reason):
+    r = _run(cl_ds, tmp_path / "f.json", planner=planner, extra=["--limit", "1", "--step-budget-s", "0.05"])
+    assert r["scenarios"] == 1 and r["score"] == 0.0 and r["per_scenario"] == []
+    (f,) = r["failed"]
+    assert f["error"].startswith("planner:") and reason in f["error"], f
+
+
+def test_resume_after_interruption(cl_ds, tmp_path):
+    out = tmp_path / "res.json"
+    config = SimulateConfig(data=cl_ds, planner=PlannerSpec("test_simulation:InterruptSecond"))
+    CALLS["n"] = 0
+    with pytest.raises(KeyboardInterrupt):
+        run_simulation(config, out)
+    side = sidecar_path(out)
+    lines = side.read_text().splitlines()
+    assert len(lines) == 2 and not out.exists()  # header + the first scenario
+    first = json.loads(lines[1])
+    with side.open("a") as f:
+        f.write('{"id": "torn')  # a writer killed mid-line
+    result = run_simulation(config, out)
+    assert CALLS["n"] == 4  # 1 done + 1 interrupted + the 2 left; the first was not redone
+    assert result["scenarios"] == 3 and result["failed"] == []
+    assert next(e for e in result["per_scenario"] if e["id"] == first["id"]) == first
+    assert not side.exists()
+
+
+def test_two_workers_match_one(cl_ds, tmp_path):
+    ids = tuple(sorted(json.loads((cl_ds / "manifest.json").read_text()) and _ids(cl_ds))[:2])
+    results = []
+    for workers in (1, 2):
+        config = SimulateConfig(
+            data=cl_ds,
+            planner=PlannerSpec("idm"),
+            episode=EpisodeConfig(max_steps=40),
+            workers=workers,
+            scenario_ids=ids,
+        )
+        results.append(run_simulation(config, tmp_path / f"w{workers}.json"))
+    by_id = [{e["id"]: e["score"] for e in r["per_scenario"]} for r in results]
+    assert by_id[0] == by_id[1] and len(by_id[0]) == 2
+
+
+def _ids(ds):
+    from int2planner.store import Dataset
+
+    return Dataset(ds).ids()
+
+
+def test_ray_backend_local_cluster(cl_ds, tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        config = SimulateConfig(
+            data=cl_ds,
+            planner=PlannerSpec("log_replay"),
+            episode=EpisodeConfig(max_steps=20),
+            ray_address="local",
+            scenario_ids=tuple(_ids(cl_ds)[:1]),
+        )
+        r = run_simulation(config, tmp_path / "ray.json")
+    finally:
+        ray.shutdown()
+    assert r["scenarios"] == 1 and r["failed"] == [] and r["score"] > 0.5
+
+
+def test_splits_val_and_hard(cl_ds, tmp_path):
+    val = tmp_path / "val.json"
+    assert (
+        main(["split", "--data", str(cl_ds), "--out", str(val), "--kind", "val", "--from-split", "all"]) == 0
+    )
+    v = json.loads(val.read_text())
+    assert v["kind"] == "val" and sorted(v["scenarios"]) == sorted(_ids(cl_ds))
+    assert main(["split", "--data", str(cl_ds), "--out", str(val), "--kind", "hard"]) == 2  # needs --result
+    fake = {
+        "planner": "pdm_closed",
+        "per_scenario": [
+            {"id": i, "types": ["stationary_in_traffic"], "score": s} for i, s in zip("abc", (0.9, 0.1, 0.5))
+        ],
+        "failed": [{"id": "d", "error": "x"}],
+    }
+    (tmp_path / "pdm.json").write_text(json.dumps(fake))
+    hard = tmp_path / "hard.json"
+    args = ["split", "--data", str(cl_ds), "--out", str(hard), "--kind", "hard", "--per-type", "2"]
+    assert main([*args, "--result", str(tmp_path / "pdm.json")]) == 0
+    h = json.loads(hard.read_text())
+    assert h["by_type"] == {"stationary_in_traffic": ["b", "c"]} or h["by_type"]["stationary_in_traffic"] == [
+        "b",
+        "c",
+    ]
+    # a split restricts simulate to its scenarios
+    r = _run(cl_ds, tmp_path / "s.json", extra=["--split", str(val), "--max-steps", "10", "--limit", "1"])
+    assert r["scenarios"] == 1
+
+
+def test_simulate_bad_input_exits_2(cl_ds, tmp_path):
+    assert (
+        main(["simulate", "--data", str(cl_ds), "--planner", "nope", "--out", str(tmp_path / "x.json")]) == 2
+    )
