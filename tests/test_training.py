@@ -172,3 +172,61 @@ def test_resume_with_two_loader_workers_continues_the_same_batches(dataset):
 
     full = batches(0, 7)
     assert batches(3, 4) == full[3:]
+
+
+def test_ablation_switches_reach_the_trained_model(dataset, tmp_path):
+    """The paper's ablations are flags of `train`: the run's config and weights follow them."""
+    import json
+
+    from int2planner.cli import main
+    from int2planner.model.io import load_model
+
+    out = tmp_path / "ablation"
+    argv = [
+        "train",
+        "--data",
+        str(dataset),
+        "--out",
+        str(out),
+        "--preset",
+        "tiny",
+        "--max-steps",
+        "2",
+        "--batch-size",
+        "2",
+        "--num-workers",
+        "0",
+        "--val-batches",
+        "0",
+        "--quiet",
+        "--ego-intention",
+        "route_primary",
+        "--no-prediction",
+        "--iterations",
+        "1",
+    ]
+    assert main(argv) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["features"]["ego_intention"] == "route_primary"
+    assert cfg["model"]["integrated_prediction"] is False
+    assert cfg["model"]["iterations"] == 1
+    loaded = load_model(out)
+    assert loaded.config.model.iterations == 1 and not loaded.config.model.integrated_prediction
+    # resuming the same run with other switches is refused
+    assert main([*argv[:-4], "--iterations", "2"]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(dataset),
+                "--out",
+                str(tmp_path / "x"),
+                "--preset",
+                "tiny",
+                "--ego-intention",
+                "sideways",
+            ]
+        )
+        == 2
+    )

@@ -159,6 +159,15 @@ def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
 )
 @click.option("--intentions", type=click.Path(path_type=Path), default=None, help="Intention points file.")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--ego-intention",
+    type=click.Choice(["route_all", "route_primary", "cluster"]),
+    default=None,
+    help="Ablation: where the ego's intention points come from (default: the preset's, route_all).",
+)
+@click.option("--no-route-embedding", is_flag=True, help="Ablation: drop the Route Encoder.")
+@click.option("--no-prediction", is_flag=True, help="Ablation: plan only, without integrated prediction.")
+@click.option("--iterations", type=int, default=None, help="Ablation: decoder iterations K.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train(
     data: Path,
@@ -177,6 +186,10 @@ def train(
     precision: str,
     intentions: Path | None,
     seed: int,
+    ego_intention: str | None,
+    no_route_embedding: bool,
+    no_prediction: bool,
+    iterations: int | None,
     quiet: bool,
 ) -> None:
     """Train Int2Planner (resumes the run in --out); writes checkpoints and model.safetensors."""
@@ -200,6 +213,10 @@ def train(
         precision=precision,
         intentions=intentions,
         seed=seed,
+        ego_intention=ego_intention,
+        route_embedding=False if no_route_embedding else None,
+        integrated_prediction=False if no_prediction else None,
+        iterations=iterations,
         progress=not quiet,
     )
     result = run_training(config)

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 
 from int2planner.errors import InputError
+from int2planner.features.config import EgoIntention
 from int2planner.features.intentions import IntentionPoints, fit_intention_points
 from int2planner.model.config import Int2PlannerConfig, get_preset
 from int2planner.model.io import CONFIG, INTENTIONS, WEIGHTS, save_model
@@ -55,6 +56,11 @@ class TrainConfig:
     train_split: str = "train"
     val_split: str = "val"
     progress: bool = True
+    # the paper's ablation switches on top of the preset (None keeps the preset's value)
+    ego_intention: str | None = None  # route_all / route_primary / cluster
+    route_embedding: bool | None = None
+    integrated_prediction: bool | None = None
+    iterations: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("max_steps", "devices", "batch_size", "val_every_n_steps", "checkpoint_every_n_steps"):
@@ -66,6 +72,13 @@ class TrainConfig:
             raise InputError(f"--precision {self.precision}: expected one of {', '.join(PRECISIONS)}")
         if self.lr <= 0 or self.weight_decay < 0:
             raise InputError(f"--lr {self.lr} must be > 0 and --weight-decay {self.weight_decay} >= 0")
+        valid_intentions = [str(e) for e in EgoIntention]
+        if self.ego_intention is not None and self.ego_intention not in valid_intentions:
+            raise InputError(
+                f"--ego-intention {self.ego_intention}: expected one of {', '.join(valid_intentions)}"
+            )
+        if self.iterations is not None and self.iterations < 1:
+            raise InputError(f"--iterations {self.iterations}: expected >= 1")
 
 
 @dataclass(frozen=True)
@@ -81,6 +94,12 @@ def _resolve_config(cfg: TrainConfig) -> Int2PlannerConfig:
         model_cfg = get_preset(cfg.preset)
     except KeyError as e:
         raise InputError(f"--preset {cfg.preset}: {e.args[0]}") from None
+    model_cfg = model_cfg.with_ablation(
+        ego_intention=None if cfg.ego_intention is None else EgoIntention(cfg.ego_intention),
+        route_embedding=cfg.route_embedding,
+        integrated_prediction=cfg.integrated_prediction,
+        iterations=cfg.iterations,
+    )
     existing = cfg.out / CONFIG
     if existing.is_file():
         try:
@@ -90,7 +109,7 @@ def _resolve_config(cfg: TrainConfig) -> Int2PlannerConfig:
         if old != model_cfg:
             raise InputError(
                 f"--out {cfg.out}: holds a run of preset {old.name!r} with another config; "
-                "use a new --out or the same --preset to resume"
+                "use a new --out or the same --preset and switches to resume"
             )
     return model_cfg
 
