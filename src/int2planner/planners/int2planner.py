@@ -19,6 +19,10 @@ from int2planner.features.geometry import from_frame, wrap_angle
 from int2planner.model.io import load_model
 from int2planner.planners.base import Planner, PlannerInitialization, PlannerInput, Predictions, Trajectory
 
+# The checkpoint shipped with the package (how it was trained: weights/README.md). Planner name
+# ``int2planner`` loads it unless ``--checkpoint`` is given.
+DEFAULT_CHECKPOINT = Path(__file__).parent / "weights" / "int2planner-cpu-grid"
+
 
 @dataclass(frozen=True)
 class Int2PlannerOutputs:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import savgol_filter
 
+from int2planner.metrics.closed_loop.comfort import ComfortBounds  # nuPlan's bounds, one definition
 from int2planner.planners.base import DT_S, Planner, PlannerInitialization, PlannerInput, Trajectory
 from int2planner.planners.common import (
     IDMParams,
@@ -41,19 +42,6 @@ from int2planner.scenario.lanegraph import LaneGraph, nearest_lanes
 from int2planner.scenario.types import AgentState, AgentType
 from int2planner.simulation.controller import EgoStateIndex as E
 from int2planner.simulation.controller import LQRTracker, VehicleParams, state_from_kinematics, track
-
-
-@dataclass(frozen=True)
-class ComfortBounds:
-    """nuPlan's ego_is_comfortable bounds (m/s^2, rad/s, rad/s^2, m/s^3)."""
-
-    min_lon_accel: float = -4.05
-    max_lon_accel: float = 2.40
-    max_abs_lat_accel: float = 4.89
-    max_abs_yaw_rate: float = 0.95
-    max_abs_yaw_accel: float = 1.93
-    max_abs_lon_jerk: float = 4.13
-    max_abs_jerk: float = 8.37
 
 
 @dataclass(frozen=True)
