@@ -86,10 +86,13 @@ def test_same_arguments_give_identical_content(grid_ds, tmp_path):
         assert fa.read_bytes() == fb.read_bytes(), fa.name
 
 
-def test_interrupted_generate_resumes(tmp_path, monkeypatch):
+def test_interrupted_generate_resumes_to_the_same_content(tmp_path, monkeypatch):
+    # 23 scenarios over runs of at most 10: quotas 8, 8, 7 (uneven, so a resume must not re-plan)
     cfg = gen.GenerateConfig(
-        network="grid", seed=6, scenarios=20, grid_size=3, warmup_s=30, record_s=30, max_per_run=10
+        network="grid", seed=6, scenarios=23, grid_size=2, warmup_s=20, record_s=25, max_per_run=10
     )
+    straight = tmp_path / "straight"
+    gen.generate_dataset(cfg, straight, progress=False)
     out = tmp_path / "ds"
     real = gen.run_unit
     calls: list[int] = []
@@ -109,9 +112,11 @@ def test_interrupted_generate_resumes(tmp_path, monkeypatch):
     calls.clear()
     monkeypatch.setattr(gen, "run_unit", lambda c, r, q: (calls.append(r), real(c, r, q))[1])
     manifest = gen.generate_dataset(cfg, out, progress=False)
-    assert calls == [1]  # run 0 was not redone
-    assert manifest["complete"] and manifest["scenarios"] == 20
-    assert len(Dataset(out)) == 20
+    assert calls[0] == 1 and 0 not in calls  # run 0 was not redone
+    assert manifest["complete"] and manifest["scenarios"] == 23
+    assert sorted(Dataset(out).ids()) == sorted(Dataset(straight).ids())
+    for a, b in zip(Dataset(straight).shard_files, Dataset(out).shard_files, strict=True):
+        assert a.read_bytes() == b.read_bytes()
 
 
 @pytest.mark.parametrize(

@@ -172,6 +172,10 @@ def _run_unit_star(args: tuple[GenerateConfig, int, int]) -> RunResult:
     return run_unit(*args)
 
 
+def _run_index(unit: str) -> int:
+    return int(unit.removeprefix("run"))
+
+
 def plan_quotas(total: int, max_per_run: int, first_run: int) -> list[tuple[int, int]]:
     """(run index, quota) pairs sharing ``total`` scenarios evenly over the fewest runs."""
     runs = max(1, math.ceil(total / max_per_run))
@@ -199,7 +203,10 @@ def generate_dataset(
     pool = ProcessPoolExecutor(config.workers, mp_context=ctx) if config.workers > 1 else None
     try:
         while True:
-            have = sum(done.values())
+            # The plan depends on the arguments and on what earlier runs delivered, never on
+            # what a resumed dataset already holds, so an interrupted run resumes to the same
+            # content: each round shares what the runs before ``next_run`` left missing.
+            have = sum(n for unit, n in done.items() if _run_index(unit) < next_run)
             if have >= config.scenarios:
                 break
             attempts += 1
@@ -208,7 +215,6 @@ def generate_dataset(
                     f"--network {config.network}: gives too few scenario windows "
                     f"({have} of {config.scenarios} after {next_run} runs)"
                 )
-            # quotas over the runs not yet planned; already-written runs keep what they gave
             plan = plan_quotas(config.scenarios - have, config.max_per_run, next_run)
             next_run = plan[-1][0] + 1
             todo = [(config, run, quota) for run, quota in plan if f"run{run:03d}" not in done]
