@@ -49,13 +49,14 @@ def write_vtypes(path: Path, rng: np.random.Generator) -> None:
             length = rng.uniform(*c.length)
             width = rng.uniform(*c.width)
             speed = rng.uniform(*c.max_speed)
-            accel = rng.uniform(1.8, 3.0) if c.vclass == "passenger" else rng.uniform(0.8, 1.6)
-            decel = rng.uniform(4.0, 5.0)
-            sigma = rng.uniform(0.2, 0.6)
+            # comfortable drivers (nuPlan's comfort bounds: -4.05..2.40 m/s^2, jerk 4.13 m/s^3):
+            # the Extended IDM limits jerk, unlike SUMO's default Krauss model
+            accel = rng.uniform(1.5, 2.2) if c.vclass == "passenger" else rng.uniform(0.8, 1.4)
+            decel = rng.uniform(2.5, 3.5)
             lines.append(
                 f'    <vType id="{c.name}{k}" vClass="{c.vclass}" length="{length:.2f}" '
                 f'width="{width:.2f}" maxSpeed="{speed:.2f}" accel="{accel:.2f}" decel="{decel:.2f}" '
-                f'sigma="{sigma:.2f}" speedFactor="normc(1.0,0.08,0.8,1.2)" '
+                f'carFollowModel="EIDM" speedFactor="normc(1.0,0.08,0.8,1.2)" '
                 f'lcStrategic="1.0" lcCooperative="1.0" lcSpeedGain="{rng.uniform(0.5, 1.5):.2f}" '
                 f'latAlignment="center" probability="1"/>'
             )

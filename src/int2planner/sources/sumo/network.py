@@ -51,6 +51,8 @@ def generate_network(kind: str, seed: int, out: Path, grid_size: int = 5) -> Pat
         "true",
         "--crossings.guess",
         "true",
+        "--junctions.limit-turn-speed",
+        "3.0",  # lateral acceleration in turns [m/s^2]: within nuPlan's comfort bounds
         "--no-turnarounds",
         "true",
         "--seed",

@@ -247,18 +247,16 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
                         lanes[j] = lane_index.get(r[tc.VAR_LANE_ID], -1)
                     else:
                         vals[j, 4] = 0.0
-                heading = np.radians(90.0 - vals[:, 2])
-                cos, sin = np.cos(heading), np.sin(heading)
-                half = 0.5 * np.asarray(lengths)[rows]
+                # raw for now: front bumper, SUMO's heading and speed; boxes are placed after
+                # the run, when each agent's whole path is known (see boxes_from_fronts)
                 st = buf.states[rows, k]
-                st[:, AgentState.X] = vals[:, 0] - half * cos  # SUMO positions are the front bumper
-                st[:, AgentState.Y] = vals[:, 1] - half * sin
-                st[:, AgentState.HEADING] = np.angle(np.exp(1j * heading))
-                # SUMO's angle already turns with the sublane lateral motion, so the velocity
-                # points along the heading; the lateral speed is folded into the magnitude
-                speed = np.hypot(vals[:, 3], vals[:, 4])
-                st[:, AgentState.VX] = speed * cos
-                st[:, AgentState.VY] = speed * sin
+                st[:, AgentState.X] = vals[:, 0]
+                st[:, AgentState.Y] = vals[:, 1]
+                st[:, AgentState.HEADING] = np.angle(np.exp(1j * np.radians(90.0 - vals[:, 2])))
+                # the sublane lateral speed is folded into the magnitude (SUMO's angle already
+                # turns with the lateral motion)
+                st[:, AgentState.VX] = np.hypot(vals[:, 3], vals[:, 4])
+                st[:, AgentState.VY] = 0.0
                 buf.states[rows, k] = st
                 buf.valid[rows, k] = True
                 buf.lane[rows, k] = lanes
@@ -269,6 +267,7 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
     a = len(ids)
     states, valid, lane = buf.states[:a], buf.valid[:a], buf.lane[:a]
     _invalidate_jumps(states, valid)
+    boxes_from_fronts(states, valid, np.asarray(lengths, np.float64))
     return Recording(
         ids=ids,
         types=np.array(types, np.int8),
@@ -283,6 +282,42 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
         saved_states=saved,
         begin_s=begin_s,
     )
+
+
+def boxes_from_fronts(states: np.ndarray, valid: np.ndarray, length: np.ndarray) -> None:
+    """Turn recorded front-bumper tracks into boxes, in place.
+
+    ``states`` (A, T, S) hold the front bumper in X/Y, SUMO's heading and the speed in VX on
+    entry. SUMO moves the front bumper along the lanes and the rest of the vehicle follows the same
+    path, so the rear bumper is where the front was ``length`` metres of driving earlier (before
+    the first recorded step: straight back along the first heading). The box spans rear to
+    front: centre at their midpoint, heading along rear -> front, velocity along that heading.
+    Placing the box by the front alone (centre half a length back along the front's heading) would
+    swing the rear corners off the road in every tight turn.
+    """
+    for i in range(states.shape[0]):
+        idx = np.flatnonzero(valid[i])
+        if idx.size == 0:
+            continue
+        # contiguous stretches of validity (a gap or a teleport starts a new path)
+        cuts = np.flatnonzero(np.diff(idx) > 1) + 1
+        for seg in np.split(idx, cuts):
+            front = states[i, seg, 0:2].copy()
+            h0 = states[i, seg[0], AgentState.HEADING]
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(front, axis=0), axis=1))])
+            rear_s = s - length[i]
+            rear = np.stack([np.interp(rear_s, s, front[:, 0]), np.interp(rear_s, s, front[:, 1])], 1)
+            before = rear_s < 0.0
+            rear[before] = front[0] + rear_s[before, None] * np.array([np.cos(h0), np.sin(h0)])
+            d = front - rear
+            norm = np.linalg.norm(d, axis=1)
+            heading = np.where(norm > 1e-3, np.arctan2(d[:, 1], d[:, 0]), states[i, seg, AgentState.HEADING])
+            speed = states[i, seg, AgentState.VX]
+            states[i, seg, AgentState.X] = 0.5 * (front[:, 0] + rear[:, 0])
+            states[i, seg, AgentState.Y] = 0.5 * (front[:, 1] + rear[:, 1])
+            states[i, seg, AgentState.HEADING] = heading
+            states[i, seg, AgentState.VX] = speed * np.cos(heading)
+            states[i, seg, AgentState.VY] = speed * np.sin(heading)
 
 
 def _invalidate_jumps(states: np.ndarray, valid: np.ndarray) -> None:
