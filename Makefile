@@ -1,5 +1,6 @@
 # Two commands do all the set-up on a fresh machine:
-#   make demo   # venv + install + generate a small SUMO dataset, print what it holds, draw one scenario
+#   make demo   # venv + install + generate a small SUMO dataset, print what it holds, draw one
+#               # scenario, and compare the bundled Int2Planner with constant velocity and IDM on it
 #   make test   # venv + install + the test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -24,6 +25,9 @@ demo: install
 	$(VENV)/bin/int2planner render --data $(DEMO) \
 		--scenario $$($(PY) -c "from int2planner.store import Dataset; print(Dataset('$(DEMO)').ids()[0])") \
 		--out $(DEMO)/first_scenario.png
+	for p in int2planner constant_velocity idm; do \
+		$(VENV)/bin/int2planner evaluate --data $(DEMO) --planner $$p --out $(DEMO)/eval_$$p.json --quiet; \
+	done
 
 test: install
 	$(PY) -m pytest -q

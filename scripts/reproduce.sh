@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # The exact commands behind the bundled checkpoint and the result tables in docs/results.md.
 # Run from the repository root with the venv active (`. .venv/bin/activate`). On the 2-core
-# development machine: data ~5 min, training ~60 min, evaluation ~2 min, simulation ~30 min.
+# development machine: data ~5 min, training ~55 min, evaluation ~2 min, simulation ~30 min.
 # Every step resumes where it stopped if interrupted (rerun the script).
 set -euo pipefail
 RUNS=${RUNS:-runs}
-STEPS=${STEPS:-5000}
+STEPS=${STEPS:-4000}  # the bundled model: 4000 steps (about 55 min here, sharing the CPU)
 
 # 1. training data: 20,000 eight-second windows from 40 SUMO runs on 5x5-grid variants (seed 1)
 [ -f "$RUNS/data/grid_s1_20k/manifest.json" ] && grep -q '"complete": true' "$RUNS/data/grid_s1_20k/manifest.json" ||

@@ -47,16 +47,26 @@ class Int2PlannerOutputs:
     features: PlannerFeatures
 
 
+HEADING_BASELINE_M = 1.0
+
+
 def plan_to_trajectory(plan_xy: np.ndarray, origin: np.ndarray) -> Trajectory:
-    """A global plan (Tf, 2) from the present pose ``origin`` (3,) -> :class:`Trajectory`; headings
-    follow the direction of motion (the last heading is kept while standing still)."""
+    """A global plan (Tf, 2) from the present pose ``origin`` (3,) -> :class:`Trajectory`.
+
+    Headings follow the direction of motion over a baseline of ``HEADING_BASELINE_M`` of path
+    (the direction from the point that far back along the plan), and stay at the present heading
+    until the plan has moved that far from the present: regressed points jitter by centimetres,
+    which would make headings from 0.1 s steps random while the ego stands or creeps.
+    """
     xy = plan_xy.astype(np.float64)
-    step = xy - np.concatenate([origin[None, :2], xy[:-1]])
-    moving = np.einsum("ij,ij->i", step, step) > 1e-4  # moved more than 1 cm
-    heading = np.where(moving, np.arctan2(step[:, 1], step[:, 0]), np.nan)
-    heading = np.concatenate([[float(origin[2])], heading])
-    last = np.maximum.accumulate(np.where(np.isfinite(heading), np.arange(len(heading)), 0))
-    return Trajectory(np.concatenate([xy, wrap_angle(heading[last][1:])[:, None]], axis=1))
+    pts = np.concatenate([origin[None, :2], xy])  # (Tf + 1, 2)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    back = np.clip(np.searchsorted(s, s - HEADING_BASELINE_M, side="right") - 1, 0, None)
+    d = pts - pts[back]
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    near = np.linalg.norm(pts - origin[None, :2], axis=1) < HEADING_BASELINE_M
+    heading = np.where(near | (np.linalg.norm(d, axis=1) < 1e-6), float(origin[2]), heading)
+    return Trajectory(np.concatenate([xy, wrap_angle(heading[1:])[:, None]], axis=1))
 
 
 class Int2Planner(Planner):

@@ -1,0 +1,26 @@
+"""Headings of the learned planner's trajectories (regressed points carry no heading)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from int2planner.planners.int2planner import plan_to_trajectory
+
+
+def test_straight_plan_points_along_the_road():
+    t = plan_to_trajectory(np.stack([np.arange(1, 81) * 1.0, np.zeros(80)], 1), np.array([0.0, 0.0, 0.3]))
+    np.testing.assert_allclose(t.heading, 0.0, atol=1e-12)
+
+
+def test_a_jittering_stop_keeps_the_present_heading():
+    jitter = np.random.default_rng(0).normal(0.0, 0.03, (80, 2))  # 3 cm noise around the present
+    t = plan_to_trajectory(jitter, np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(t.heading, 1.0)
+
+
+def test_a_turn_follows_the_arc_within_half_the_baseline_angle():
+    a = np.linspace(0, np.pi / 2, 81)[1:]  # 20 m radius left turn, 0.4 m per step
+    xy = np.stack([20 * np.sin(a), 20 * (1 - np.cos(a))], 1)
+    t = plan_to_trajectory(xy, np.array([0.0, 0.0, 0.0]))
+    err = np.abs(np.angle(np.exp(1j * (t.heading - a))))
+    assert err.max() < 1.0 / 20  # baseline 1 m on a 20 m radius: at most 0.05 rad behind
