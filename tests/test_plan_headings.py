@@ -24,3 +24,18 @@ def test_a_turn_follows_the_arc_within_half_the_baseline_angle():
     t = plan_to_trajectory(xy, np.array([0.0, 0.0, 0.0]))
     err = np.abs(np.angle(np.exp(1j * (t.heading - a))))
     assert err.max() < 1.0 / 20  # baseline 1 m on a 20 m radius: at most 0.05 rad behind
+
+
+def test_the_bundled_checkpoint_loads_by_default_and_plans():
+    from int2planner.planners.base import planner_initialization_from_scenario, planner_input_from_scenario
+    from int2planner.planners.registry import make_planner
+    from scenes import scenario, straight
+
+    planner = make_planner("int2planner")  # no --checkpoint: the one shipped in the package
+    s = scenario(straight(10, 0, 8.0))
+    planner.initialize(planner_initialization_from_scenario(s))
+    traj = planner.compute_trajectory(planner_input_from_scenario(s))
+    assert traj.num_steps == 80 and np.all(np.isfinite(traj.poses))
+    # on an empty straight road at 8 m/s the plan goes forward along the lane
+    assert traj.xy[-1, 0] > s.ego_states[s.current_index, 0] + 20
+    assert abs(traj.xy[-1, 1]) < 3.0
