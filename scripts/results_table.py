@@ -96,9 +96,44 @@ def closed_loop(root: Path) -> list[str]:
     return out
 
 
+def closed_loop_common(root: Path) -> list[str]:
+    """Every planner on the scenarios that all runs share (a run with ``--limit`` has fewer)."""
+    runs = {}
+    for p in PLANNERS:
+        for mode in ("nonreactive", "reactive"):
+            f = root / f"sim_{p}_{mode}.json"
+            if f.exists():
+                runs[(p, mode)] = json.loads(f.read_text())
+    if not runs:
+        return []
+    ids = [{s["id"] for s in r["per_scenario"]} | {x["id"] for x in r["failed"]} for r in runs.values()]
+    common = set.intersection(*ids)
+    if all(len(i) == len(common) for i in ids):
+        return []
+    head = "| planner | mode | score | " + " | ".join(SHORT[m] for m in SIM_METRICS) + " |"
+    rows = [
+        f"The same {len(common)} scenarios for every planner:",
+        "",
+        head,
+        "|" + "---|" * (len(SIM_METRICS) + 3),
+    ]
+    for (p, mode), r in runs.items():
+        per = [s for s in r["per_scenario"] if s["id"] in common]
+        n_failed = sum(1 for x in r["failed"] if x["id"] in common)
+        n = len(per) + n_failed
+        score = sum(s["score"] for s in per) / n
+        cells = " | ".join(_f(sum(s[m] for s in per) / max(len(per), 1)) for m in SIM_METRICS)
+        rows.append(f"| {p} | {mode} | **{_f(score)}** | {cells} |")
+    return rows
+
+
 def main() -> None:
     root = Path(sys.argv[1] if len(sys.argv) > 1 else "runs/results")
-    print("\n".join(["### Open loop", "", *open_loop(root), "", "### Closed loop", "", *closed_loop(root)]))
+    common = closed_loop_common(root)
+    parts = ["### Open loop", "", *open_loop(root), "", "### Closed loop", "", *closed_loop(root)]
+    if common:
+        parts += ["", *common]
+    print("\n".join(parts))
 
 
 if __name__ == "__main__":
