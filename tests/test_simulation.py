@@ -133,9 +133,11 @@ def test_resume_after_interruption(cl_ds, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_simulation(config, out)
     side = sidecar_path(out)
-    lines = side.read_text().splitlines()
-    assert len(lines) == 2 and not out.exists()  # header + the first scenario
-    first = json.loads(lines[1])
+    lines = [json.loads(x) for x in side.read_text().splitlines()]
+    finished = [x for x in lines if "id" in x]
+    assert len(finished) == 1 and not out.exists()  # the first scenario only
+    assert lines[-1] == {"aborted": lines[-2]["started"]}  # the interrupted one is marked for redoing
+    first = finished[0]
     with side.open("a") as f:
         f.write('{"id": "torn')  # a writer killed mid-line
     result = run_simulation(config, out)
@@ -143,6 +145,25 @@ def test_resume_after_interruption(cl_ds, tmp_path):
     assert result["scenarios"] == 3 and result["failed"] == []
     assert next(e for e in result["per_scenario"] if e["id"] == first["id"]) == first
     assert not side.exists()
+
+
+def test_a_process_that_died_in_a_scenario_fails_it_on_resume(cl_ds, tmp_path):
+    """A segfault in libsumo kills the process without any handler running: the scenario is left
+    'started'; the resumed run records it as failed instead of crashing on it again."""
+    from int2planner.simulation.runner import _append_line
+
+    out = tmp_path / "res.json"
+    ids = tuple(_ids(cl_ds)[:2])
+    config = SimulateConfig(
+        data=cl_ds, planner=PlannerSpec("log_replay"), episode=EpisodeConfig(max_steps=10), scenario_ids=ids
+    )
+    side = sidecar_path(out)
+    _append_line(side, {"header": config.header()})
+    _append_line(side, {"started": ids[0]})  # ... and then the process died
+    result = run_simulation(config, out)
+    assert [f["id"] for f in result["failed"]] == [ids[0]]
+    assert "died" in result["failed"][0]["error"]
+    assert [e["id"] for e in result["per_scenario"]] == [ids[1]]
 
 
 def test_two_workers_match_one(cl_ds, tmp_path):

@@ -138,6 +138,7 @@ def read_sidecar(path: Path, header: dict[str, Any]) -> dict[str, dict[str, Any]
     if not path.exists():
         return {}
     done: dict[str, dict[str, Any]] = {}
+    started: set[str] = set()
     lines = path.read_bytes().splitlines()
     for k, line in enumerate(lines):
         try:
@@ -148,8 +149,16 @@ def read_sidecar(path: Path, header: dict[str, Any]) -> dict[str, dict[str, Any]
             if rec.get("header") != header:
                 raise InputError(f"{path}: left by a run with other settings; delete it to start over")
             continue
-        if isinstance(rec, dict) and "id" in rec:
+        if isinstance(rec, dict) and "started" in rec:
+            started.add(rec["started"])
+        elif isinstance(rec, dict) and "aborted" in rec:  # interrupted (ctrl-c): to be redone
+            started.discard(rec["aborted"])
+        elif isinstance(rec, dict) and "id" in rec:
             done[rec["id"]] = rec
+    # started but never finished: the process died in it (libsumo can segfault, which no
+    # exception handler sees); it fails instead of crashing every resumed run again
+    for sid in sorted(started - set(done)):
+        done[sid] = {"id": sid, "error": "the simulation process died in this scenario (a SUMO crash?)"}
     return done
 
 
@@ -220,7 +229,13 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
         _run_ray(config, data, todo, record)
     elif config.workers == 1:
         for sid in todo:
-            record(simulate_one(data, sid, config.planner, config.episode))
+            _append_line(side, {"started": sid})
+            try:
+                entry = simulate_one(data, sid, config.planner, config.episode)
+            except BaseException:
+                _append_line(side, {"aborted": sid})
+                raise
+            record(entry)
     else:
         with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn")) as pool:
             futures = [pool.submit(simulate_one, data, sid, config.planner, config.episode) for sid in todo]
