@@ -165,12 +165,15 @@ def read_sidecar(path: Path, header: dict[str, Any]) -> dict[str, dict[str, Any]
 # -- the run --------------------------------------------------------------------------------------
 
 
-def _aggregate(config: SimulateConfig, entries: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
+def _aggregate(
+    config: SimulateConfig, entries: list[dict[str, Any]], wall_s: float, steps_this_run: int
+) -> dict[str, Any]:
+    """The result JSON. ``steps_per_s`` counts only the steps simulated in this invocation (a
+    resumed run's earlier scenarios are not in ``wall_s``)."""
     ok = [e for e in entries if "error" not in e]
     failed = [{"id": e["id"], "error": e["error"]} for e in entries if "error" in e]
     n = len(entries)
     metrics = {str(m): (float(np.mean([e[m] for e in ok])) if ok else None) for m in MetricName}
-    steps = sum(int(e.get("steps", 0)) for e in ok)
     timing: dict[str, float] = {}
     for e in ok:
         for k, v in e.get("timing", {}).items():
@@ -185,7 +188,7 @@ def _aggregate(config: SimulateConfig, entries: list[dict[str, Any]], wall_s: fl
         "per_scenario": ok,
         "failed": failed,
         "wall_s": round(wall_s, 3),
-        "steps_per_s": round(steps / wall_s, 2) if wall_s > 0 else None,
+        "steps_per_s": round(steps_this_run / wall_s, 2) if wall_s > 0 else None,
         "time_share": {k: round(v / total, 4) for k, v in timing.items()} if total > 0 else {},
         "settings": {**config.header(), "workers": config.workers, "ray": config.ray_address},
     }
@@ -218,8 +221,11 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
     t0 = time.perf_counter()
     data = str(Path(config.data).resolve())
 
+    new_steps = [0]
+
     def record(entry: dict[str, Any]) -> None:
         _append_line(side, entry)
+        new_steps[0] += int(entry.get("steps", 0)) if "error" not in entry else 0
         done[entry["id"]] = entry
         if progress:
             status = f"error: {entry['error']}" if "error" in entry else f"score {entry['score']:.3f}"
@@ -242,7 +248,7 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
             for fut in as_completed(futures):
                 record(fut.result())
     wall = time.perf_counter() - t0
-    result = _aggregate(config, [done[i] for i in ids], wall)
+    result = _aggregate(config, [done[i] for i in ids], wall, new_steps[0])
     _atomic_write_json(out, result)
     side.unlink(missing_ok=True)
     return result
