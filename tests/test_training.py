@@ -230,3 +230,30 @@ def test_ablation_switches_reach_the_trained_model(dataset, tmp_path):
         )
         == 2
     )
+
+
+def test_a_torn_checkpoint_is_a_clear_error_not_a_resume(dataset, tmp_path):
+    from int2planner.cli import main
+
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "last.ckpt").write_bytes(b"PK\x03\x04 half a checkpoint")
+    argv = [
+        "train",
+        "--data",
+        str(dataset),
+        "--out",
+        str(out),
+        "--preset",
+        "tiny",
+        "--max-steps",
+        "2",
+        "--batch-size",
+        "2",
+        "--num-workers",
+        "0",
+        "--val-batches",
+        "0",
+        "--quiet",
+    ]
+    assert main(argv) == 2

@@ -141,7 +141,14 @@ def _intentions(cfg: TrainConfig, model_cfg: Int2PlannerConfig, ds: Dataset) -> 
 
 
 def _checkpoint_step(path: Path) -> int:
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    """The step of a Lightning checkpoint; a torn or foreign file is an InputError, not a resume."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises RuntimeError / pickle errors / EOFError on torn files
+        raise InputError(
+            f"{path}: unreadable checkpoint ({type(e).__name__}); delete it to resume from the "
+            "step*.ckpt beside it, or use a new --out"
+        ) from None
     return int(ckpt.get("global_step", 0))
 
 
