@@ -10,17 +10,10 @@ import json
 import sys
 from pathlib import Path
 
+from int2planner.metrics.closed_loop.score import MetricName
+
 PLANNERS = ["log_replay", "constant_velocity", "idm", "pdm_closed", "int2planner"]
-SIM_METRICS = [
-    "no_ego_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "ego_is_making_progress",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "speed_limit_compliance",
-    "ego_is_comfortable",
-]
+SIM_METRICS = [str(m) for m in MetricName]  # the simulate JSON's metric keys, in score order
 SHORT = {
     "no_ego_at_fault_collisions": "no at-fault coll.",
     "drivable_area_compliance": "drivable",
