@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 
 import numpy as np
@@ -285,8 +284,6 @@ def test_render_draws_a_scenario(grid_ds, tmp_path):
 
 
 def test_generate_two_workers_matches_one(grid_ds, tmp_path):
-    if shutil.which("nproc") is None:
-        pytest.skip("nproc unavailable")
     out = tmp_path / "w2"
     assert (
         main(

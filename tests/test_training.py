@@ -183,22 +183,7 @@ def test_ablation_switches_reach_the_trained_model(dataset, tmp_path):
 
     out = tmp_path / "ablation"
     argv = [
-        "train",
-        "--data",
-        str(dataset),
-        "--out",
-        str(out),
-        "--preset",
-        "tiny",
-        "--max-steps",
-        "2",
-        "--batch-size",
-        "2",
-        "--num-workers",
-        "0",
-        "--val-batches",
-        "0",
-        "--quiet",
+        *_tiny_train_argv(dataset, out),
         "--ego-intention",
         "route_primary",
         "--no-prediction",
@@ -238,7 +223,13 @@ def test_a_torn_checkpoint_is_a_clear_error_not_a_resume(dataset, tmp_path):
     out = tmp_path / "run"
     (out / "checkpoints").mkdir(parents=True)
     (out / "checkpoints" / "last.ckpt").write_bytes(b"PK\x03\x04 half a checkpoint")
-    argv = [
+    argv = _tiny_train_argv(dataset, out)
+    assert main(argv) == 2
+
+
+def _tiny_train_argv(dataset, out) -> list[str]:
+    """`int2planner train` of the tiny preset for 2 steps, no validation, no loader processes."""
+    return [
         "train",
         "--data",
         str(dataset),
@@ -256,4 +247,3 @@ def test_a_torn_checkpoint_is_a_clear_error_not_a_resume(dataset, tmp_path):
         "0",
         "--quiet",
     ]
-    assert main(argv) == 2
