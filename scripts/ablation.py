@@ -1,23 +1,28 @@
-"""The paper's ablations (Table 4 and the private-data table), trained and evaluated the same way.
+"""The paper's ablations (Tables 2-5), trained and evaluated the same way on this machine.
 
 Each variant is the same preset with one set of switches, trained with ``int2planner train`` for
-the same number of steps on the same data, then evaluated open-loop with ``int2planner evaluate``
-on the same held-out dataset. Variants that already have a result are skipped, so an interrupted
-run resumes. Writes ``OUT/ablation.json`` and a Markdown table ``OUT/ablation.md``.
+the same number of steps on the same data with the same seed, then evaluated open-loop with
+``int2planner evaluate`` on the same held-out dataset (another SUMO seed). ``--workers 2`` trains
+two variants at once, one thread each (1.6x the throughput of one two-thread run on 2 cores).
+Variants with a result are skipped, so an interrupted run resumes; a killed training resumes from
+its last checkpoint. Writes ``OUT/ablation.json`` and the Markdown table ``OUT/ablation.md``.
 
 Usage::
 
     python scripts/ablation.py --data TRAIN_DIR --eval-data EVAL_DIR --out runs/ablation \
-        [--preset cpu] [--max-steps 600] [--variants all]
+        [--preset cpu] [--max-steps 1500] [--workers 2] [--variants all]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,9 +34,10 @@ class Variant:
     prediction: bool = True
     iterations: int | None = None  # None: the preset's K
     route_embedding: bool = True
+    seed: int = 0
 
     def flags(self) -> list[str]:
-        out = ["--ego-intention", self.ego_intention]
+        out = ["--ego-intention", self.ego_intention, "--seed", str(self.seed)]
         if not self.prediction:
             out.append("--no-prediction")
         if self.iterations is not None:
@@ -42,15 +48,19 @@ class Variant:
 
 
 VARIANTS = [
+    # K defaults to the preset's (3 for ``cpu``), so "route_all" is also the K=3 row.
+    Variant("route_all"),
     Variant("cluster", ego_intention="cluster"),
     Variant("route_primary", ego_intention="route_primary"),
-    Variant("route_all"),
-    Variant("cluster / no prediction", ego_intention="cluster", prediction=False),
-    Variant("route_primary / no prediction", ego_intention="route_primary", prediction=False),
     Variant("route_all / no prediction", prediction=False),
     Variant("route_all / K=1", iterations=1),
     Variant("route_all / K=2", iterations=2),
     Variant("route_all / K=6", iterations=6),
+    Variant("cluster / no RE", ego_intention="cluster", route_embedding=False),
+    Variant("route_all / no RE", route_embedding=False),
+    Variant("route_all / seed 1", seed=1),
+    Variant("cluster / no prediction", ego_intention="cluster", prediction=False),
+    Variant("route_primary / no prediction", ego_intention="route_primary", prediction=False),
 ]
 
 
@@ -58,113 +68,102 @@ def _slug(name: str) -> str:
     return name.replace(" / ", "__").replace("=", "").replace(" ", "_")
 
 
-def run(cmd: list[str]) -> None:
-    print("+", " ".join(cmd), flush=True)
-    subprocess.run(cmd, check=True)
+_LOCK = threading.Lock()
+METRICS = ("scenarios", "plan_ade", "plan_fde", "miss_rate", "ols", "pred_minade6", "pred_minfde6")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--data", type=Path, required=True, help="training dataset")
-    ap.add_argument("--eval-data", type=Path, required=True, help="held-out dataset (another seed)")
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--max-steps", type=int, default=600)
-    ap.add_argument("--batch-size", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=3e-4)
-    ap.add_argument("--variants", default="all", help="comma-separated variant names, or all")
-    args = ap.parse_args()
+def run(cmd: list[str], log: Path, env: dict[str, str]) -> None:
+    with _LOCK:
+        print("+", " ".join(cmd), f"> {log}", flush=True)
+    with log.open("a") as f:
+        subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT, env=env)
+
+
+def run_variant(v: Variant, args: argparse.Namespace, threads: int) -> dict:
+    """Train then evaluate one variant; returns its row of ``ablation.json``."""
     exe = [sys.executable, "-m", "int2planner.cli"]
-    wanted = args.variants.split(",")
-    chosen = VARIANTS if args.variants == "all" else [v for v in VARIANTS if v.name in wanted]
-    args.out.mkdir(parents=True, exist_ok=True)
-    results_path = args.out / "ablation.json"
-    results = json.loads(results_path.read_text()) if results_path.exists() else {}
-    for v in chosen:
-        if v.name in results:
-            continue
-        run_dir = args.out / _slug(v.name)
-        t = time.perf_counter()
-        run(
-            [
-                *exe,
-                "train",
-                "--data",
-                str(args.data),
-                "--out",
-                str(run_dir),
-                "--preset",
-                args.preset,
-                "--max-steps",
-                str(args.max_steps),
-                "--batch-size",
-                str(args.batch_size),
-                "--lr",
-                str(args.lr),
-                "--num-workers",
-                "1",
-                "--val-every",
-                str(args.max_steps),
-                "--val-batches",
-                "10",
-                "--checkpoint-every",
-                "200",
-                "--precision",
-                "bf16-mixed",
-                "--quiet",
-                *v.flags(),
-            ]
-        )
-        train_s = time.perf_counter() - t
-        eval_json = run_dir / "eval.json"
-        run(
-            [
-                *exe,
-                "evaluate",
-                "--data",
-                str(args.eval_data),
-                "--planner",
-                "int2planner",
-                "--checkpoint",
-                str(run_dir),
-                "--out",
-                str(eval_json),
-                "--quiet",
-            ]
-        )
-        ev = json.loads(eval_json.read_text())
-        results[v.name] = {
-            "flags": v.flags(),
-            "train_s": round(train_s, 1),
-            **{
-                k: ev[k]
-                for k in (
-                    "scenarios",
-                    "plan_ade",
-                    "plan_fde",
-                    "miss_rate",
-                    "ols",
-                    "pred_minade6",
-                    "pred_minfde6",
-                )
-            },
-        }
-        results_path.write_text(json.dumps(results, indent=1))
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    run_dir = args.out / _slug(v.name)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    log = run_dir / "ablation.log"
+    t = time.perf_counter()
+    train = [*exe, "train", "--data", str(args.data), "--out", str(run_dir), "--preset", args.preset]
+    train += ["--max-steps", str(args.max_steps), "--batch-size", str(args.batch_size)]
+    train += ["--lr", str(args.lr), "--lr-schedule", args.lr_schedule]
+    train += ["--warmup-steps", str(args.warmup_steps), "--num-workers", "1"]
+    train += ["--val-every", str(args.max_steps), "--val-batches", "20", "--checkpoint-every", "250"]
+    train += ["--precision", "bf16-mixed", "--quiet", *v.flags()]
+    run(train, log, env)
+    train_s = time.perf_counter() - t
+    eval_json = run_dir / "eval.json"
+    evaluate = [*exe, "evaluate", "--data", str(args.eval_data), "--planner", "int2planner"]
+    evaluate += ["--checkpoint", str(run_dir), "--out", str(eval_json), "--quiet"]
+    run(evaluate, log, env)
+    ev = json.loads(eval_json.read_text())
+    return {"flags": v.flags(), "train_s": round(train_s, 1), **{k: ev[k] for k in METRICS}}
+
+
+def write_table(results: dict, out: Path) -> str:
     rows = [
-        "| variant | plan ADE [m] | plan FDE [m] | miss rate | OLS | pred minADE6 [m] | train [s] |",
-        "|---|---|---|---|---|---|---|",
+        "| variant | plan ADE [m] | plan FDE [m] | miss rate | OLS | pred minADE6 [m] | "
+        "pred minFDE6 [m] | train [s] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
 
     def fmt(x: float | None) -> str:
         return "-" if x is None else f"{x:.3f}"
 
-    for name, r in results.items():
+    order = [v.name for v in VARIANTS]
+    for name in sorted(results, key=lambda n: order.index(n) if n in order else len(order)):
+        r = results[name]
         rows.append(
             f"| {name} | {fmt(r['plan_ade'])} | {fmt(r['plan_fde'])} | {fmt(r['miss_rate'])} | "
-            f"{fmt(r['ols'])} | {fmt(r['pred_minade6'])} | {r['train_s']:.0f} |"
+            f"{fmt(r['ols'])} | {fmt(r['pred_minade6'])} | {fmt(r['pred_minfde6'])} | "
+            f"{r['train_s']:.0f} |"
         )
-    (args.out / "ablation.md").write_text("\n".join(rows) + "\n")
-    print("\n".join(rows))
+    table = "\n".join(rows) + "\n"
+    (out / "ablation.md").write_text(table)
+    return table
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", type=Path, required=True, help="training dataset")
+    ap.add_argument("--eval-data", type=Path, required=True, help="held-out dataset (another seed)")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--max-steps", type=int, default=1500)
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=3e-4)
+    ap.add_argument("--lr-schedule", default="cosine", choices=["constant", "cosine"])
+    ap.add_argument("--warmup-steps", type=int, default=100)
+    ap.add_argument("--workers", type=int, default=2, help="variants trained at once")
+    ap.add_argument("--variants", default="all", help="comma-separated variant names, or all")
+    args = ap.parse_args()
+    known = {v.name for v in VARIANTS}
+    wanted = [n.strip() for n in args.variants.split(",")] if args.variants != "all" else sorted(known)
+    unknown = [n for n in wanted if n not in known]
+    if unknown:
+        sys.exit(f"error: unknown variants {unknown}; valid: {', '.join(v.name for v in VARIANTS)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    results_path = args.out / "ablation.json"
+    results = json.loads(results_path.read_text()) if results_path.exists() else {}
+    todo = [v for v in VARIANTS if v.name in wanted and v.name not in results]
+    threads = max(1, (os.cpu_count() or 1) // max(1, args.workers))
+
+    def job(v: Variant) -> None:
+        row = run_variant(v, args, threads)
+        with _LOCK:
+            results[v.name] = row
+            tmp = results_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(results, indent=1))
+            tmp.replace(results_path)
+            print(f"done {v.name}: plan ADE {row['plan_ade']:.3f} m, OLS {row['ols']:.3f}", flush=True)
+
+    with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        for f in [pool.submit(job, v) for v in todo]:
+            f.result()
+    print(write_table(results, args.out))
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from int2planner.model import Int2PlannerModel, get_preset, int2planner_loss
 from int2planner.store import DatasetWriter
 from int2planner.training import TrainConfig, train
 from int2planner.training.data import ScenarioStream, StreamPosition, make_loader
+from int2planner.training.schedule import lr_factor
 from synthetic_scenes import make_scenario
 
 torch.set_num_threads(2)
@@ -135,6 +136,37 @@ def test_validation_stream_is_one_ordered_pass(dataset):
     assert len(list(val)) == 2
 
 
+def test_cosine_schedule_known_values():
+    assert lr_factor(123, "constant", 10, 0) == 1.0
+    # warm-up over 4 steps: 1/4, 2/4, 3/4, 4/4 of the lr
+    assert [lr_factor(s, "cosine", 104, 4) for s in range(4)] == [0.25, 0.5, 0.75, 1.0]
+    # half-way through the decay: the mean of 1 and the 1% floor; at and after the end: the floor
+    assert lr_factor(54, "cosine", 104, 4) == pytest.approx(0.505)
+    assert lr_factor(104, "cosine", 104, 4) == pytest.approx(0.01)
+    assert lr_factor(500, "cosine", 104, 4) == pytest.approx(0.01)
+
+
+def test_cosine_schedule_steps_the_lr_and_resumes_exactly(dataset, tmp_path):
+    def cfg(out: Path, steps: int) -> TrainConfig:
+        base = _cfg(dataset, out, steps).__dict__
+        return TrainConfig(
+            **{**base, "lr_schedule": "cosine", "warmup_steps": 1, "schedule_steps": 4, "lr": 1e-3}
+        )
+
+    straight = train(cfg(tmp_path / "straight", 4))
+    train(cfg(tmp_path / "resumed", 2))
+    ckpt = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", weights_only=True)
+    lr_now = ckpt["optimizer_states"][0]["param_groups"][0]["lr"]
+    assert lr_now == pytest.approx(1e-3 * lr_factor(2, "cosine", 4, 1))
+    train(cfg(tmp_path / "resumed", 4))
+    resumed, direct = (
+        load_file(str(tmp_path / "resumed" / "model.safetensors")),
+        load_file(str(straight.weights)),
+    )
+    for k in direct:
+        torch.testing.assert_close(resumed[k], direct[k], rtol=1e-5, atol=1e-6, msg=k)
+
+
 def test_bad_input_is_an_input_error(tmp_path, dataset):
     with pytest.raises(InputError, match="--data"):
         train(_cfg(tmp_path / "missing", tmp_path / "run", 1))
@@ -145,6 +177,10 @@ def test_bad_input_is_an_input_error(tmp_path, dataset):
         train(TrainConfig(data=empty, out=tmp_path / "run2", preset="tiny", train_split="val"))
     assert main(["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r")]) == 2
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--preset", "huge"]) == 2
+    with pytest.raises(InputError, match="--warmup-steps"):
+        TrainConfig(data=dataset, out=tmp_path / "r", max_steps=10, lr_schedule="cosine", warmup_steps=10)
+    with pytest.raises(InputError, match="--lr-schedule"):
+        TrainConfig(data=dataset, out=tmp_path / "r", lr_schedule="step")
 
 
 def test_fit_intentions_command(dataset, tmp_path):

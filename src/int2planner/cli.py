@@ -145,6 +145,20 @@ def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
 @click.option("--batch-size", type=int, default=32, show_default=True)
 @click.option("--lr", type=float, default=1e-4, show_default=True)
 @click.option("--weight-decay", type=float, default=0.01, show_default=True)
+@click.option(
+    "--lr-schedule",
+    type=click.Choice(["constant", "cosine"]),
+    default="constant",
+    show_default=True,
+    help="constant (the paper's) or cosine: warm-up, then decay to 1% of --lr at --max-steps.",
+)
+@click.option("--warmup-steps", type=int, default=0, show_default=True, help="Linear warm-up (cosine).")
+@click.option(
+    "--schedule-steps",
+    type=int,
+    default=None,
+    help="Cosine length (default --max-steps), to train in stages.",
+)
 @click.option("--num-workers", type=int, default=1, show_default=True, help="Data loader processes.")
 @click.option("--val-every", type=int, default=500, show_default=True, help="Validate every N steps.")
 @click.option("--val-batches", type=int, default=20, show_default=True, help="Batches per validation.")
@@ -178,6 +192,9 @@ def train(
     batch_size: int,
     lr: float,
     weight_decay: float,
+    lr_schedule: str,
+    warmup_steps: int,
+    schedule_steps: int | None,
     num_workers: int,
     val_every: int,
     val_batches: int,
@@ -205,6 +222,9 @@ def train(
         batch_size=batch_size,
         lr=lr,
         weight_decay=weight_decay,
+        lr_schedule=lr_schedule,
+        warmup_steps=warmup_steps,
+        schedule_steps=schedule_steps,
         num_workers=num_workers,
         val_every_n_steps=val_every,
         val_batches=val_batches,

@@ -13,6 +13,7 @@ from int2planner.model.config import Int2PlannerConfig
 from int2planner.model.loss import int2planner_loss
 from int2planner.model.metrics import open_loop_metrics
 from int2planner.model.network import Int2PlannerModel
+from int2planner.training.schedule import LR_SCHEDULES, lr_factor
 
 METRIC_NAMES = ("plan_ade", "plan_fde", "cv_ade", "pred_minade6", "pred_minfde6")
 
@@ -20,10 +21,29 @@ METRIC_NAMES = ("plan_ade", "plan_fde", "cv_ade", "pred_minade6", "pred_minfde6"
 class Int2PlannerModule(pl.LightningModule):
     """Trains :class:`Int2PlannerModel` with the paper's loss and AdamW (lr 1e-4, wd 0.01)."""
 
-    def __init__(self, config: dict[str, Any], lr: float = 1e-4, weight_decay: float = 0.01):
+    def __init__(
+        self,
+        config: dict[str, Any],
+        lr: float = 1e-4,
+        weight_decay: float = 0.01,
+        lr_schedule: str = "constant",
+        total_steps: int = 1,
+        warmup_steps: int = 0,
+    ):
         super().__init__()
+        if lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule {lr_schedule!r}: expected one of {', '.join(LR_SCHEDULES)}")
         # Plain JSON types only, so checkpoints load with torch.load(weights_only=True).
-        self.save_hyperparameters({"config": config, "lr": float(lr), "weight_decay": float(weight_decay)})
+        self.save_hyperparameters(
+            {
+                "config": config,
+                "lr": float(lr),
+                "weight_decay": float(weight_decay),
+                "lr_schedule": lr_schedule,
+                "total_steps": int(total_steps),
+                "warmup_steps": int(warmup_steps),
+            }
+        )
         self.config = Int2PlannerConfig.from_dict(config)
         self.model = Int2PlannerModel(self.config)
         self.val_metrics = torch.nn.ModuleDict({name: MeanMetric() for name in METRIC_NAMES})
@@ -59,7 +79,14 @@ class Int2PlannerModule(pl.LightningModule):
                 self.log(f"val/{name}", metric.compute(), prog_bar=name == "plan_ade")
             metric.reset()
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.AdamW(
+    def configure_optimizers(self) -> Any:
+        opt = torch.optim.AdamW(
             self.model.parameters(), lr=self.hparams["lr"], weight_decay=self.hparams["weight_decay"]
         )
+        if self.hparams["lr_schedule"] == "constant":
+            return opt
+        hp = self.hparams
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda step: lr_factor(step, hp["lr_schedule"], hp["total_steps"], hp["warmup_steps"])
+        )
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

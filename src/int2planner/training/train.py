@@ -27,6 +27,7 @@ from int2planner.model.config import Int2PlannerConfig, get_preset
 from int2planner.model.io import CONFIG, INTENTIONS, WEIGHTS, save_model
 from int2planner.store import Dataset
 from int2planner.training.data import ScenarioStream, StreamPosition, make_loader, split_counts
+from int2planner.training.schedule import LR_SCHEDULES
 
 LAST_CKPT = "checkpoints/last.ckpt"
 PRECISIONS = ("32-true", "bf16-mixed")
@@ -44,6 +45,9 @@ class TrainConfig:
     batch_size: int = 32
     lr: float = 1e-4
     weight_decay: float = 0.01
+    lr_schedule: str = "constant"  # or "cosine": warm-up, then cosine decay to 1% at max_steps
+    warmup_steps: int = 0
+    schedule_steps: int | None = None  # cosine length; None: max_steps (set it to extend a run in stages)
     num_workers: int = 1
     val_every_n_steps: int = 500
     val_batches: int = 20
@@ -72,6 +76,13 @@ class TrainConfig:
             raise InputError(f"--precision {self.precision}: expected one of {', '.join(PRECISIONS)}")
         if self.lr <= 0 or self.weight_decay < 0:
             raise InputError(f"--lr {self.lr} must be > 0 and --weight-decay {self.weight_decay} >= 0")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise InputError(f"--lr-schedule {self.lr_schedule}: expected one of {', '.join(LR_SCHEDULES)}")
+        if self.schedule_steps is not None and self.schedule_steps < 1:
+            raise InputError(f"--schedule-steps {self.schedule_steps}: expected >= 1")
+        total = self.schedule_steps or self.max_steps
+        if not 0 <= self.warmup_steps < total:
+            raise InputError(f"--warmup-steps {self.warmup_steps}: expected 0 <= steps < {total} (schedule)")
         valid_intentions = [str(e) for e in EgoIntention]
         if self.ego_intention is not None and self.ego_intention not in valid_intentions:
             raise InputError(
@@ -193,7 +204,14 @@ def train(cfg: TrainConfig) -> TrainResult:
         val_stream = ScenarioStream(cfg.data, cfg.val_split, model_cfg.features, intentions, infinite=False)
         val_loader = make_loader(val_stream, cfg.batch_size, min(cfg.num_workers, 1))
 
-    module = Int2PlannerModule(model_cfg.to_dict(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    module = Int2PlannerModule(
+        model_cfg.to_dict(),
+        lr=cfg.lr,
+        weight_decay=cfg.weight_decay,
+        lr_schedule=cfg.lr_schedule,
+        total_steps=cfg.schedule_steps or cfg.max_steps,
+        warmup_steps=cfg.warmup_steps,
+    )
     checkpoint = ModelCheckpoint(
         dirpath=cfg.out / "checkpoints",
         filename="step{step}",
