@@ -4,7 +4,11 @@ recorded, interrupted runs resume, workers and Ray give the same results, splits
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +16,7 @@ import pytest
 from int2planner.cli import main
 from int2planner.planners.base import Planner, Trajectory
 from int2planner.planners.simple import LogReplayPlanner
+from int2planner.scenario.types import AgentState
 from int2planner.simulation.episode import EpisodeConfig
 from int2planner.simulation.runner import PlannerSpec, SimulateConfig, run_simulation, sidecar_path
 
@@ -63,6 +68,28 @@ class SlowPlanner(LogReplayPlanner):
     def compute_trajectory(self, planner_input) -> Trajectory:
         time.sleep(0.06)
         return super().compute_trajectory(planner_input)
+
+
+class SpinPlanner(RaisingPlanner):
+    """Steers the ego off the road: straight on at 5 m/s, square to its start heading, across
+    lanes and kerbs: the kind of plan after which libsumo 1.28 segfaulted when the ego was
+    placed again."""
+
+    def initialize(self, initialization) -> None:
+        self.heading: float | None = None
+
+    def compute_trajectory(self, planner_input) -> Trajectory:
+        s = planner_input.history.states[planner_input.ego_index, -1]
+        x, y, h = s[AgentState.X], s[AgentState.Y], s[AgentState.HEADING]
+        if self.heading is None:
+            self.heading = float(h + 0.5 * np.pi)
+        d = 0.5 * np.arange(1, 81)
+        return Trajectory(
+            np.stack(
+                [x + d * np.cos(self.heading), y + d * np.sin(self.heading), np.full(80, self.heading)],
+                axis=1,
+            )
+        )
 
 
 CALLS = {"n": 0}
@@ -124,6 +151,21 @@ def test_failing_planner_is_recorded(cl_ds, tmp_path, planner, reason):
     assert r["scenarios"] == 1 and r["score"] == 0.0 and r["per_scenario"] == []
     (f,) = r["failed"]
     assert f["error"].startswith("planner:") and reason in f["error"], f
+
+
+@pytest.mark.parametrize("mode", ["nonreactive", "reactive"])
+def test_an_ego_spun_off_the_lanes_leaves_sumo_instead_of_crashing_it(cl_ds, tmp_path, mode):
+    # a subprocess, so that a libsumo segfault fails this test rather than killing pytest
+    out = tmp_path / "spin.json"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}
+    cmd = [sys.executable, "-m", "int2planner.cli", "simulate", "--data", str(cl_ds), "--mode", mode]
+    cmd += ["--planner", "test_simulation:SpinPlanner", "--out", str(out), "--quiet"]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads(out.read_text())
+    assert r["failed"] == [] and all(e["steps"] == 150 for e in r["per_scenario"])
+    assert any(e["details"]["ego_left_sumo"] for e in r["per_scenario"])
+    assert r["metrics"]["drivable_area_compliance"] < 1.0
 
 
 def test_resume_after_interruption(cl_ds, tmp_path):

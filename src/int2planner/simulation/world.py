@@ -2,7 +2,10 @@
 
 SUMO restarts from the scenario's saved state (:class:`SimRestart`) on the dataset's stored
 network. The ego is a SUMO vehicle placed every step with ``moveToXY`` (front bumper, SUMO
-angle) under speed mode 0 and lane-change mode 0, so SUMO never moves it by itself.
+angle) under speed mode 0 and lane-change mode 0, so SUMO never moves it by itself. An ego that
+a plan took off every lane (or far off the network) leaves SUMO for the rest of the episode:
+libsumo 1.28 segfaults when such a vehicle is placed again. From then on the other agents no
+longer see it (reactive mode); the metrics still score its boxes against the map and the agents.
 
 - **non-reactive**: the other agents follow their logged states exactly: vehicles are placed with
   ``moveToXY`` (``keepRoute=2``) and their observed states are the logged ones. Persons are
@@ -198,9 +201,16 @@ class SumoWorld:
                     ls.vehicle.setLaneChangeMode(self.ego_id, 0)
                     self._ego_ready = True
                 try:
+                    # Left off every lane by the last placement (keepRoute=2 keeps the XY but no
+                    # lane): placing it again segfaults libsumo 1.28 in the next simulationStep
+                    # (seen after a learned plan spun the ego round on an edge; cf. sumo#5029).
+                    if not ls.vehicle.getLaneID(self.ego_id):
+                        raise ls.TraCIException(f"ego off every lane at step {k}")
                     self._place(ls.vehicle, self.ego_id, ego_centre, ego_heading, self.ego_length)
                 except ls.TraCIException:
-                    # far off the network: the ego leaves SUMO (others no longer see it)
+                    # far off the network: the ego leaves SUMO (others no longer see it); the
+                    # metrics still score its logged box against the map and the other agents
+                    ls.vehicle.unsubscribe(self.ego_id)  # else the next step asks for it
                     ls.vehicle.remove(self.ego_id)
                     self.ego_in_sumo = False
             elif self._ego_ready:
