@@ -4,13 +4,17 @@ Each variant is the same preset with one set of switches, trained with ``int2pla
 the same number of steps on the same data with the same seed, then evaluated open-loop with
 ``int2planner evaluate`` on the same held-out dataset (another SUMO seed). ``--workers 2`` trains
 two variants at once, one thread each (1.6x the throughput of one two-thread run on 2 cores).
-Variants with a result are skipped, so an interrupted run resumes; a killed training resumes from
-its last checkpoint. Writes ``OUT/ablation.json`` and the Markdown table ``OUT/ablation.md``.
+With ``--closed-loop-data`` each variant is also simulated closed loop (non-reactive and reactive,
+the first ``--closed-loop-limit`` scenarios), as the paper's ablations are scored. Variants with a
+result are skipped, so an interrupted run resumes; a killed training resumes from its last
+checkpoint; a later call with ``--closed-loop-data`` only simulates. Writes
+``OUT/ablation.json`` and the Markdown table ``OUT/ablation.md``.
 
 Usage::
 
     python scripts/ablation.py --data TRAIN_DIR --eval-data EVAL_DIR --out runs/ablation \
-        [--preset cpu] [--max-steps 1500] [--workers 2] [--variants all]
+        [--preset cpu] [--max-steps 1500] [--workers 2] [--variants all] \
+        [--closed-loop-data CL_DIR --closed-loop-limit 30]
 """
 
 from __future__ import annotations
@@ -79,35 +83,56 @@ def run(cmd: list[str], log: Path, env: dict[str, str]) -> None:
         subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT, env=env)
 
 
-def run_variant(v: Variant, args: argparse.Namespace, threads: int) -> dict:
-    """Train then evaluate one variant; returns its row of ``ablation.json``."""
+CL_KEYS = {"nonreactive": "nr_cl", "reactive": "r_cl"}
+
+
+def run_variant(v: Variant, args: argparse.Namespace, threads: int, row: dict | None) -> dict:
+    """Train and evaluate one variant (unless ``row`` has that already), then simulate it closed
+    loop in the ``--closed-loop-modes`` it has no score for; returns its row of ``ablation.json``."""
     exe = [sys.executable, "-m", "int2planner.cli"]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     run_dir = args.out / _slug(v.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     log = run_dir / "ablation.log"
-    t = time.perf_counter()
-    train = [*exe, "train", "--data", str(args.data), "--out", str(run_dir), "--preset", args.preset]
-    train += ["--max-steps", str(args.max_steps), "--batch-size", str(args.batch_size)]
-    train += ["--lr", str(args.lr), "--lr-schedule", args.lr_schedule]
-    train += ["--warmup-steps", str(args.warmup_steps), "--num-workers", "1"]
-    train += ["--val-every", str(args.max_steps), "--val-batches", "20", "--checkpoint-every", "250"]
-    train += ["--precision", "bf16-mixed", "--quiet", *v.flags()]
-    run(train, log, env)
-    train_s = time.perf_counter() - t
-    eval_json = run_dir / "eval.json"
-    evaluate = [*exe, "evaluate", "--data", str(args.eval_data), "--planner", "int2planner"]
-    evaluate += ["--checkpoint", str(run_dir), "--out", str(eval_json), "--quiet"]
-    run(evaluate, log, env)
-    ev = json.loads(eval_json.read_text())
-    return {"flags": v.flags(), "train_s": round(train_s, 1), **{k: ev[k] for k in METRICS}}
+    row = dict(row or {})
+    if "plan_ade" not in row:
+        t = time.perf_counter()
+        train = [*exe, "train", "--data", str(args.data), "--out", str(run_dir), "--preset", args.preset]
+        train += ["--max-steps", str(args.max_steps), "--batch-size", str(args.batch_size)]
+        train += ["--lr", str(args.lr), "--lr-schedule", args.lr_schedule]
+        train += ["--warmup-steps", str(args.warmup_steps), "--num-workers", "1"]
+        train += ["--val-every", str(args.max_steps), "--val-batches", "20", "--checkpoint-every", "250"]
+        train += ["--precision", "bf16-mixed", "--quiet", *v.flags()]
+        run(train, log, env)
+        train_s = time.perf_counter() - t
+        eval_json = run_dir / "eval.json"
+        evaluate = [*exe, "evaluate", "--data", str(args.eval_data), "--planner", "int2planner"]
+        evaluate += ["--checkpoint", str(run_dir), "--out", str(eval_json), "--quiet"]
+        run(evaluate, log, env)
+        ev = json.loads(eval_json.read_text())
+        row.update({"flags": v.flags(), "train_s": round(train_s, 1), **{k: ev[k] for k in METRICS}})
+    for mode in args.closed_loop_modes if args.closed_loop_data else ():
+        if CL_KEYS[mode] in row:
+            continue
+        sim_json = run_dir / f"sim_{mode}.json"
+        sim = [*exe, "simulate", "--data", str(args.closed_loop_data), "--planner", "int2planner"]
+        sim += ["--checkpoint", str(run_dir), "--mode", mode, "--out", str(sim_json), "--quiet"]
+        sim += ["--limit", str(args.closed_loop_limit), "--step-budget-s", str(args.step_budget_s)]
+        run(sim, log, env)
+        res = json.loads(sim_json.read_text())
+        row[CL_KEYS[mode]] = res["score"]
+        row[f"{CL_KEYS[mode]}_scenarios"] = res["scenarios"]
+        row[f"{CL_KEYS[mode]}_failed"] = len(res["failed"])
+    return row
 
 
 def write_table(results: dict, out: Path) -> str:
+    cl = [k for k in CL_KEYS.values() if any(k in r for r in results.values())]
+    cl_head = {"nr_cl": "NR-CL", "r_cl": "R-CL"}
     rows = [
         "| variant | plan ADE [m] | plan FDE [m] | miss rate | OLS | pred minADE6 [m] | "
-        "pred minFDE6 [m] | train [s] |",
-        "|---|---|---|---|---|---|---|---|",
+        "pred minFDE6 [m] | " + "".join(f"{cl_head[k]} | " for k in cl) + "train [s] |",
+        "|---|---|---|---|---|---|---|" + "---|" * len(cl) + "---|",
     ]
 
     def fmt(x: float | None) -> str:
@@ -119,7 +144,8 @@ def write_table(results: dict, out: Path) -> str:
         rows.append(
             f"| {name} | {fmt(r['plan_ade'])} | {fmt(r['plan_fde'])} | {fmt(r['miss_rate'])} | "
             f"{fmt(r['ols'])} | {fmt(r['pred_minade6'])} | {fmt(r['pred_minfde6'])} | "
-            f"{r['train_s']:.0f} |"
+            + "".join(f"{fmt(r.get(k))} | " for k in cl)
+            + f"{r['train_s']:.0f} |"
         )
     table = "\n".join(rows) + "\n"
     (out / "ablation.md").write_text(table)
@@ -139,6 +165,15 @@ def main() -> None:
     ap.add_argument("--warmup-steps", type=int, default=100)
     ap.add_argument("--workers", type=int, default=2, help="variants trained at once")
     ap.add_argument("--variants", default="all", help="comma-separated variant names, or all")
+    ap.add_argument("--closed-loop-data", type=Path, default=None, help="15 s scenarios to simulate")
+    ap.add_argument("--closed-loop-limit", type=int, default=30, help="first N scenarios simulated")
+    ap.add_argument(
+        "--closed-loop-modes",
+        type=lambda t: [m for m in t.split(",") if m],
+        default=["nonreactive", "reactive"],
+        help="comma-separated: nonreactive, reactive",
+    )
+    ap.add_argument("--step-budget-s", type=float, default=5.0, help="per planner step (shared CPU)")
     args = ap.parse_args()
     known = {v.name for v in VARIANTS}
     wanted = [n.strip() for n in args.variants.split(",")] if args.variants != "all" else sorted(known)
@@ -148,17 +183,26 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     results_path = args.out / "ablation.json"
     results = json.loads(results_path.read_text()) if results_path.exists() else {}
-    todo = [v for v in VARIANTS if v.name in wanted and v.name not in results]
+    bad_modes = [m for m in args.closed_loop_modes if m not in CL_KEYS]
+    if bad_modes:
+        sys.exit(f"error: unknown --closed-loop-modes {bad_modes}; valid: {', '.join(CL_KEYS)}")
+    cl_wanted = [CL_KEYS[m] for m in args.closed_loop_modes] if args.closed_loop_data else []
+    todo = [
+        v
+        for v in VARIANTS
+        if v.name in wanted and (v.name not in results or any(k not in results[v.name] for k in cl_wanted))
+    ]
     threads = max(1, (os.cpu_count() or 1) // max(1, args.workers))
 
     def job(v: Variant) -> None:
-        row = run_variant(v, args, threads)
+        row = run_variant(v, args, threads, results.get(v.name))
         with _LOCK:
             results[v.name] = row
             tmp = results_path.with_suffix(".tmp")
             tmp.write_text(json.dumps(results, indent=1))
             tmp.replace(results_path)
-            print(f"done {v.name}: plan ADE {row['plan_ade']:.3f} m, OLS {row['ols']:.3f}", flush=True)
+            cl = "".join(f", {k} {row[k]:.3f}" for k in CL_KEYS.values() if k in row)
+            print(f"done {v.name}: plan ADE {row['plan_ade']:.3f} m, OLS {row['ols']:.3f}{cl}", flush=True)
 
     with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
         for f in [pool.submit(job, v) for v in todo]:
