@@ -1,10 +1,11 @@
-"""Placing boxes from SUMO's front-bumper tracks (known geometry, no SUMO run)."""
+"""Placing boxes from SUMO's front-bumper tracks, offline and live (known geometry, no SUMO run)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from int2planner.scenario.types import AgentState
+from int2planner.simulation.world import box_from_front_path
 from int2planner.sources.sumo.recorder import boxes_from_fronts
 
 
@@ -41,3 +42,22 @@ def test_in_a_turn_both_bumpers_stay_on_the_path():
     chord = 2 * r * np.sin(length / (2 * r))
     front = centre + chord / 2 * np.stack([np.cos(h), np.sin(h)], 1)
     np.testing.assert_allclose(front, xy[late], atol=1e-3)
+
+
+def test_live_boxes_in_closed_loop_match_the_dataset_boxes():
+    """Reactive simulation boxes a vehicle from its front path the way the dataset did."""
+    r, length = 10.0, 4.0
+    a = np.linspace(0.0, np.pi / 2, 200)
+    xy = np.stack([r * np.cos(a), r * np.sin(a)], 1)
+    path = np.column_stack([xy, a + np.pi / 2])
+    st = _fronts(xy, a + np.pi / 2, 5.0)
+    boxes_from_fronts(st, np.ones((1, 200), bool), np.array([length]))
+    for n in (1, 3, 50, 200):  # short paths extend straight back along the first heading
+        centre, heading = box_from_front_path(path[:n], length)
+        np.testing.assert_allclose(centre, st[0, n - 1, AgentState.X : AgentState.Y + 1], atol=1e-9)
+        assert abs(np.angle(np.exp(1j * (heading - st[0, n - 1, AgentState.HEADING])))) < 1e-9
+    # straight: half a length behind the front
+    line = np.column_stack([np.arange(10.0), np.zeros(10), np.zeros(10)])
+    centre, heading = box_from_front_path(line, length)
+    np.testing.assert_allclose(centre, [9.0 - 2.0, 0.0])
+    assert heading == 0.0

@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import gzip
 import tempfile
+from collections import deque
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
@@ -50,6 +51,33 @@ class SumoError(RuntimeError):
 def front_from_centre(xy: np.ndarray, heading: float, length: float) -> np.ndarray:
     """(2,) front bumper [m] of a box centred at ``xy`` (SUMO's reference point)."""
     return xy + 0.5 * length * np.array([np.cos(heading), np.sin(heading)])
+
+
+FRONT_PATH_STEPS = 100  # 10 s of front-bumper positions kept per vehicle (reactive mode)
+
+
+def box_from_front_path(path: np.ndarray, length: float) -> tuple[np.ndarray, float]:
+    """Box centre (2,) [m] and heading [rad] of a vehicle from its front-bumper path.
+
+    ``path`` (T, 3): x, y [m], heading [rad] of the front bumper, oldest first, the last row now.
+    The rear bumper is where the front was ``length`` metres of driving earlier (before the path's
+    start: straight back along its first heading), as the dataset's boxes are made
+    (:func:`~int2planner.sources.sumo.recorder.boxes_from_fronts`); the box spans rear to front.
+    """
+    front = path[-1, :2]
+    back = path[::-1, :2]  # newest first
+    seg = np.linalg.norm(np.diff(back, axis=0), axis=1)
+    dist = np.concatenate([[0.0], np.cumsum(seg)])  # driven from back[i] to now
+    i = int(np.searchsorted(dist, length))
+    if i >= len(dist):  # not far enough driven: extend straight back from the oldest point
+        h0 = path[0, 2]
+        rear = back[-1] - (length - dist[-1]) * np.array([np.cos(h0), np.sin(h0)])
+    else:
+        w = (length - dist[i - 1]) / max(seg[i - 1], 1e-9)
+        rear = back[i - 1] + w * (back[i] - back[i - 1])
+    d = front - rear
+    heading = float(np.arctan2(d[1], d[0])) if np.hypot(*d) > 1e-3 else float(path[-1, 2])
+    return 0.5 * (front + rear), heading
 
 
 def sumo_angle(heading: float) -> float:
@@ -90,6 +118,7 @@ class SumoWorld:
         self._ego_ready = False
         self.ego_in_sumo = True
         self._types: dict[str, tuple[AgentType, float, float]] = {}
+        self._fronts: dict[str, deque] = {}  # reactive: vehicle -> recent (x, y, heading) of its front
 
     # -- lifecycle -------------------------------------------------------------------------
     def __enter__(self) -> SumoWorld:
@@ -224,6 +253,7 @@ class SumoWorld:
                 )
             else:
                 self._subscribe(ls.simulation.getDepartedIDList(), ls.simulation.getDepartedPersonIDList())
+                self._record_fronts()
         except Exception as e:
             if isinstance(e, SumoError):
                 raise
@@ -248,9 +278,21 @@ class SumoWorld:
             except ls.TraCIException:
                 continue  # e.g. a vehicle that SUMO is about to remove; observations come from the log
 
+    def _record_fronts(self) -> None:
+        from libsumo import constants as tc
+
+        for aid, r in self._ls.vehicle.getAllSubscriptionResults().items():
+            if tc.VAR_POSITION in r:
+                path = self._fronts.get(aid)
+                if path is None:
+                    path = self._fronts[aid] = deque(maxlen=FRONT_PATH_STEPS)
+                x, y = r[tc.VAR_POSITION][:2]
+                path.append((x, y, np.radians(90.0 - r[tc.VAR_ANGLE])))
+
     def observe(self, centre: np.ndarray) -> Observation:
         """Reactive mode: every SUMO agent (except the ego) within ``agent_radius_m`` of ``centre``
-        (2,), or a scenario agent anywhere, as box-centre states."""
+        (2,), or a scenario agent anywhere, as box-centre states (vehicles: spanning rear to front
+        along the driven path, :func:`box_from_front_path`)."""
         from libsumo import constants as tc
 
         ls = self._ls
@@ -268,8 +310,12 @@ class SumoWorld:
         for aid, person, pos, angle, v, vl in raw:
             t, length, width = self._info(aid, person)
             h = np.radians(90.0 - angle)
+            path = None if person else self._fronts.get(aid)
+            if path:  # vehicles: the box along the driven path, as in the dataset
+                xy, h = box_from_front_path(np.asarray(path, float), length)
+            else:  # persons (and a vehicle not seen stepping yet): half a length behind the front
+                xy = np.asarray(pos[:2], float) - 0.5 * length * np.array([np.cos(h), np.sin(h)])
             c, s = np.cos(h), np.sin(h)
-            xy = np.asarray(pos[:2], float) - 0.5 * length * np.array([c, s])
             if aid not in self.known and np.hypot(*(xy - centre)) > self.agent_radius_m:
                 continue
             ids.append(aid)
