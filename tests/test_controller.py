@@ -141,3 +141,25 @@ def test_bad_shapes_raise(state, ref):
 def test_params_checked():
     with pytest.raises(ValueError, match="max_decel"):
         VehicleParams(max_decel=1.0)
+
+
+@pytest.mark.parametrize("fit_steps", [4, 10])
+def test_replanned_jittery_reference_keeps_its_speed(fit_steps):
+    """A learned planner's points jitter: here each replanned 10 m/s plan has every point off by
+    +/- 0.25 m along the track. Fitted over the whole 1 s horizon the speed stays near 10 m/s;
+    over 0.4 s (the former default) the jitter drove the ego to 19 m/s within 3 s."""
+    tracker = LQRTracker(fit_steps=fit_steps)
+    state = _state(v=10.0)
+    t = np.arange(1, 81) * DT
+    jitter = 0.25 * np.where(np.arange(80) % 3 == 0, 1.0, -0.5)  # a fixed pattern, mean 0
+    speeds = []
+    for _ in range(30):  # replan every step from the ego's position, as in closed loop
+        x = state[0, E.X] + 10.0 * t + jitter
+        ref = np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None]
+        state = track(state, ref, 1, tracker=tracker)[:, 0]
+        speeds.append(state[0, E.SPEED])
+    drift = np.abs(np.array(speeds) - 10.0).max()
+    if fit_steps == 10:
+        assert drift < 0.5, speeds
+    else:
+        assert drift > 4.0, speeds

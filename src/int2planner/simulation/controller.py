@@ -11,7 +11,10 @@ Tracking is decoupled, as in nuPlan's ``LQRTracker``:
 - longitudinal: the reference's own acceleration (feed-forward, from a least-squares quadratic
   fit of its progress over the first ``fit_steps`` poses) plus an infinite-horizon discrete LQR
   on the progress and speed errors (a double integrator, weights ``q_progress``, ``q_speed``,
-  ``r_accel``); exact on constant-speed and constant-acceleration references;
+  ``r_accel``); exact on constant-speed and constant-acceleration references. The fit spans the
+  whole tracking horizon (1 s), as nuPlan's velocity fit does: over 0.4 s, the jitter of a
+  learned plan's points (a few decimetres) became accelerations of several m/s^2, and the ego
+  sped up to 20 m/s where the plan and the expert slowed to a stop;
 - lateral: a discrete finite-horizon LQR on (lateral error, heading error, steering angle minus
   the curvature feed-forward angle) with the steering rate as input, its gains tabulated over speed.
 """
@@ -184,7 +187,7 @@ class LQRTracker:
         q_speed: float = 2.0,
         q_progress: float = 1.0,
         r_accel: float = 1.0,
-        fit_steps: int = 4,
+        fit_steps: int = 10,
         q_lateral: tuple[float, float, float] = (1.0, 10.0, 0.0),
         r_steer_rate: float = 1.0,
         lateral_horizon: int = 20,
