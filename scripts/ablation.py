@@ -3,7 +3,7 @@
 Each variant is the same preset with one set of switches, trained with ``int2planner train`` for
 the same number of steps on the same data with the same seed, then evaluated open-loop with
 ``int2planner evaluate`` on the same held-out dataset (another SUMO seed). ``--workers 2`` trains
-two variants at once, one thread each (1.6x the throughput of one two-thread run on 2 cores).
+two variants at once, one thread each (small models use two cores better that way).
 With ``--closed-loop-data`` each variant is also simulated closed loop (non-reactive and reactive,
 the first ``--closed-loop-limit`` scenarios), as the paper's ablations are scored. Variants with a
 result are skipped, so an interrupted run resumes; a killed training resumes from its last
