@@ -62,14 +62,30 @@ def test_evaluate_hand_dataset_json(tmp_path):
         (["--planner", "nope"], "valid names"),
         (["--planner", "int2planner", "--checkpoint", "/nonexistent.ckpt"], "--checkpoint"),
         (["--planner", "idm", "--split", "test"], "--split test"),
+        (["--planner", "idm", "--iteration", "1"], "no decoder iterations"),
+        (["--planner", "int2planner", "--iteration", "9"], "iterations 1..3"),
     ],
-    ids=["unknown-planner", "missing-checkpoint", "unknown-split"],
+    ids=["unknown-planner", "missing-checkpoint", "unknown-split", "iteration-rule-based", "iteration-range"],
 )
 def test_bad_flags_exit_2(tmp_path, capsys, args, message):
     data = _write(tmp_path / "ds", [_hand(0)])
     rc = main(["evaluate", "--data", str(data), "--out", str(tmp_path / "r.json"), "--quiet", *args])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and message in err[0]
+
+
+def test_output_of_the_kth_decoder_iteration(tmp_path):
+    """``--iteration K`` is the default output; an earlier iteration gives other plans."""
+    data = _write(tmp_path / "ds", [_hand(k) for k in range(3)])
+    results = {}
+    for k in (None, 3, 1):  # the bundled model has K = 3
+        out = tmp_path / f"r{k}.json"
+        extra = [] if k is None else ["--iteration", str(k)]
+        args = ["evaluate", "--data", str(data), "--planner", "int2planner", "--out", str(out), "--quiet"]
+        assert main([*args, *extra]) == 0
+        results[k] = json.loads(out.read_text())
+    assert results[3] == results[None]
+    assert results[1]["plan_ade"] != results[3]["plan_ade"]
 
 
 def test_empty_dataset_exits_2(tmp_path, capsys):

@@ -263,9 +263,18 @@ def fit_intentions_cmd(data: Path, out: Path, preset: str, max_scenarios: int) -
 @click.option("--checkpoint", type=click.Path(path_type=Path), default=None, help="Learned planner weights.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
 @click.option("--split", default="all", show_default=True, help="Split to evaluate (all = every split).")
+@click.option(
+    "--iteration", type=int, default=None, help="int2planner: output of decoder iteration k (default K)."
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def evaluate(
-    data: Path, planner_name: str, checkpoint: Path | None, out: Path, split: str, quiet: bool
+    data: Path,
+    planner_name: str,
+    checkpoint: Path | None,
+    out: Path,
+    split: str,
+    iteration: int | None,
+    quiet: bool,
 ) -> None:
     """Open-loop metrics of a planner: plan ADE/FDE, miss rate, prediction minADE6/minFDE6, OLS."""
     from int2planner.metrics.evaluate import evaluate_planner
@@ -273,6 +282,10 @@ def evaluate(
     from int2planner.store import Dataset
 
     planner = make_planner(planner_name, checkpoint)
+    if iteration is not None:
+        if not hasattr(planner, "use_iteration"):
+            raise InputError(f"--iteration: planner {planner_name} has no decoder iterations")
+        planner.use_iteration(iteration)
     ds = Dataset(data)
     splits = ds.info().get("splits", {})
     if split != "all" and split not in splits:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from int2planner.errors import InputError
 from int2planner.features.batch import collate
 from int2planner.features.builder import EGO_ROW, FeatureBuilder, PlannerFeatures
 from int2planner.features.geometry import from_frame, wrap_angle
@@ -75,16 +76,27 @@ class Int2Planner(Planner):
     name = "int2planner"
     needs_route = True
 
-    def __init__(self, checkpoint: Path | str, device: str = "cpu"):
+    def __init__(self, checkpoint: Path | str, device: str = "cpu", output_iteration: int | None = None):
+        """``output_iteration``: plan and predict with decoder iteration k (1-based) instead of the
+        last one, K (the paper's "output of the k-th layer" ablation)."""
         loaded = load_model(checkpoint, map_location=device)
         self.model = loaded.model.to(device).eval()
         self.config = loaded.config
+        self.output_iteration: int | None = None
+        self.use_iteration(output_iteration)
         self.intentions = loaded.intentions
         self.device = device
         self.builder = FeatureBuilder(self.config.features, self.intentions)
         self._init: PlannerInitialization | None = None
         self.last: Int2PlannerOutputs | None = None
         self._last_ids: np.ndarray | None = None
+
+    def use_iteration(self, k: int | None) -> None:
+        """Output decoder iteration ``k`` (1..K) from now on; None: the last one."""
+        k_max = self.config.model.iterations
+        if k is not None and not 1 <= k <= k_max:
+            raise InputError(f"--iteration {k}: this model has decoder iterations 1..{k_max}")
+        self.output_iteration = k
 
     def initialize(self, initialization: PlannerInitialization) -> None:
         self._init = initialization
@@ -97,16 +109,18 @@ class Int2Planner(Planner):
             raise RuntimeError("Int2Planner.compute_trajectory called before initialize")
         feats = self.builder.build(self._init, planner_input)
         batch = collate([feats]).to(self.device)
-        out = self.model(batch, all_iterations=False)
+        k = self.output_iteration
+        out = self.model(batch, all_iterations=k is not None)
+        it = -1 if k is None else k - 1
         origin = feats.origin
-        plans = out.plans[-1][0].cpu().numpy()  # (Nq, Tf, 2) ego frame
-        scores = torch.softmax(out.plan_logits[-1][0], -1).cpu().numpy()
+        plans = out.plans[it][0].cpu().numpy()  # (Nq, Tf, 2) ego frame
+        scores = torch.softmax(out.plan_logits[it][0], -1).cpu().numpy()
         preds = pred_scores = None
         n_rows = int(batch.agents.shape[1])
         agents = feats.agent_index[EGO_ROW + 1 : n_rows]
         if out.predictions is not None and out.prediction_logits is not None:
-            preds = from_frame(out.predictions[-1][0].cpu().numpy().astype(np.float64), origin)
-            pred_scores = torch.softmax(out.prediction_logits[-1][0], -1).cpu().numpy()
+            preds = from_frame(out.predictions[it][0].cpu().numpy().astype(np.float64), origin)
+            pred_scores = torch.softmax(out.prediction_logits[it][0], -1).cpu().numpy()
             real = agents >= 0
             preds, pred_scores, agents = preds[real], pred_scores[real], agents[real]
         result = Int2PlannerOutputs(
