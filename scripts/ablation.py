@@ -152,6 +152,41 @@ def write_table(results: dict, out: Path) -> str:
     return table
 
 
+LAYER_VARIANT = "route_all / K=6"
+LAYERS = (1, 2, 3, 6)
+
+
+def layer_table(args: argparse.Namespace, threads: int) -> str:
+    """The paper's "output of the k-th layer": the K = 6 model evaluated at iterations 1, 2, 3, 6
+    (resumable through ``OUT/layers.json``); returns its Markdown table."""
+    path = args.out / "layers.json"
+    layers = json.loads(path.read_text()) if path.exists() else {}
+    run_dir = args.out / _slug(LAYER_VARIANT)
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    for k in LAYERS:
+        if str(k) in layers:
+            continue
+        out = run_dir / f"eval_iteration{k}.json"
+        cmd = [sys.executable, "-m", "int2planner.cli", "evaluate", "--data", str(args.eval_data)]
+        cmd += ["--planner", "int2planner", "--checkpoint", str(run_dir), "--iteration", str(k)]
+        run([*cmd, "--out", str(out), "--quiet"], run_dir / "ablation.log", env)
+        ev = json.loads(out.read_text())
+        layers[str(k)] = {m: ev[m] for m in METRICS}
+        path.write_text(json.dumps(layers, indent=1))
+    rows = [
+        f"| output of iteration k ({LAYER_VARIANT}) | plan ADE [m] | plan FDE [m] | miss rate | OLS | "
+        "pred minADE6 [m] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k in LAYERS:
+        r = layers[str(k)]
+        rows.append(
+            f"| k={k} | {r['plan_ade']:.3f} | {r['plan_fde']:.3f} | {r['miss_rate']:.3f} | {r['ols']:.3f} | "
+            f"{r['pred_minade6']:.3f} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="training dataset")
@@ -207,7 +242,11 @@ def main() -> None:
     with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
         for f in [pool.submit(job, v) for v in todo]:
             f.result()
-    print(write_table(results, args.out))
+    table = write_table(results, args.out)
+    if LAYER_VARIANT in results:
+        table += "\n" + layer_table(args, threads)
+        (args.out / "ablation.md").write_text(table)
+    print(table)
 
 
 if __name__ == "__main__":
