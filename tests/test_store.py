@@ -49,6 +49,9 @@ def test_roundtrip_is_exact(tmp_path):
     info = ds.info()
     assert {"format_version", "source", "scenarios", "types"} <= set(info)
     assert info["types"] == {"high_magnitude_speed": 3}
+    # types by id without decoding scenarios (what `split` needs)
+    assert ds.scenario_types() == {f"s{k}": ("high_magnitude_speed",) for k in range(3)}
+    assert ds.scenario_types("val") == {"s1": ("high_magnitude_speed",)}
 
 
 def test_large_coordinates_keep_millimetres(tmp_path):

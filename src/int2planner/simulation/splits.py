@@ -24,10 +24,11 @@ SPLIT_KINDS = ("val", "hard")
 
 
 def scenario_types(data: Path, split: str | None = None) -> dict[str, tuple[str, ...]]:
-    """Scenario id -> its types, for the dataset's ``split`` (all when None)."""
+    """Scenario id -> its types, for the dataset's ``split`` (all when None); reads only the
+    id, split and type columns of the shards, not the scenarios."""
     from int2planner.store import Dataset
 
-    return {s.scenario_id: tuple(s.types) for s in Dataset(data).iter(split)}
+    return Dataset(data).scenario_types(split)
 
 
 def val_split(

@@ -476,6 +476,20 @@ class Dataset:
     def ids(self) -> list[str]:
         return list(self._build_index())
 
+    def scenario_types(self, split: str | None = None) -> dict[str, tuple[str, ...]]:
+        """Scenario id -> its types (of one split, all when None), reading only those columns."""
+        out: dict[str, tuple[str, ...]] = {}
+        for f in self.shard_files:
+            try:
+                with np.load(f, allow_pickle=False) as z:
+                    ids, splits, types = z["scenario_id"], z["split"], z["types"]
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+                raise InputError(f"{f}: unreadable dataset file ({e})") from None
+            for sid, sp, ty in zip(ids.tolist(), splits.tolist(), types.tolist(), strict=True):
+                if split is None or sp == split:
+                    out[sid] = tuple(t for t in ty.split(",") if t)
+        return out
+
     def _build_index(self) -> dict[str, tuple[int, int]]:
         if self._index is None:
             index: dict[str, tuple[int, int]] = {}
