@@ -88,6 +88,23 @@ def test_output_of_the_kth_decoder_iteration(tmp_path):
     assert results[1]["plan_ade"] != results[3]["plan_ade"]
 
 
+def test_checkpoint_of_another_preset_exits_2(tmp_path, capsys):
+    """The bundled (cpu preset) weights beside a tiny preset's config: a clear error, exit 2."""
+    import shutil
+
+    from int2planner.model import get_preset
+    from int2planner.planners.int2planner import DEFAULT_CHECKPOINT
+
+    run = tmp_path / "run"
+    shutil.copytree(DEFAULT_CHECKPOINT, run)
+    (run / "config.json").write_text(json.dumps(get_preset("tiny").to_dict()))
+    data = _write(tmp_path / "ds", [_hand(0)])
+    args = ["evaluate", "--data", str(data), "--planner", "int2planner", "--checkpoint", str(run)]
+    assert main([*args, "--out", str(tmp_path / "r.json"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "weights do not fit the config" in err[0], err
+
+
 def test_empty_dataset_exits_2(tmp_path, capsys):
     data = _write(tmp_path / "empty", [])
     rc = main(
