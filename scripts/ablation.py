@@ -51,18 +51,18 @@ class Variant:
         return out
 
 
-VARIANTS = [
+VARIANTS = [  # in the order they run: the paper's main claims first
     # K defaults to the preset's (3 for ``cpu``), so "route_all" is also the K=3 row.
     Variant("route_all"),
     Variant("cluster", ego_intention="cluster"),
     Variant("route_primary", ego_intention="route_primary"),
     Variant("route_all / no prediction", prediction=False),
     Variant("route_all / K=1", iterations=1),
-    Variant("route_all / K=2", iterations=2),
     Variant("route_all / K=6", iterations=6),
-    Variant("cluster / no RE", ego_intention="cluster", route_embedding=False),
+    Variant("route_all / seed 1", seed=1),  # the same run with another seed: the noise floor
     Variant("route_all / no RE", route_embedding=False),
-    Variant("route_all / seed 1", seed=1),
+    Variant("route_all / K=2", iterations=2),
+    Variant("cluster / no RE", ego_intention="cluster", route_embedding=False),
     Variant("cluster / no prediction", ego_intention="cluster", prediction=False),
     Variant("route_primary / no prediction", ego_intention="route_primary", prediction=False),
 ]
