@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The exact commands behind the bundled checkpoint and the result tables in docs/results.md.
+# The exact commands behind the bundled checkpoint, the result tables in docs/results.md and the
+# ablation tables in docs/ablation.md.
 # Run from the repository root with the venv active (`. .venv/bin/activate`). On the 2-core
 # development machine: data ~5 min, training ~55 min, evaluation ~2 min, simulation ~30 min.
 # Every step resumes where it stopped if interrupted (rerun the script).
@@ -34,3 +35,9 @@ for p in log_replay constant_velocity idm pdm_closed int2planner; do
       --out "$RUNS/results/sim_${p}_${mode}.json" --quiet
   done
 done
+
+# 5. the ablation study of docs/ablation.md: each variant 1,500 steps of preset cpu, two at a time,
+#    evaluated on the seed-7 data (about 25 min per pair of variants here)
+python scripts/ablation.py --data "$RUNS/data/grid_s1_20k" --eval-data "$RUNS/data/grid_s7_eval" \
+  --out "$RUNS/ablation" --preset cpu --max-steps 1500 --workers 2 \
+  --variants "route_all,cluster,route_primary,route_all / no prediction,route_all / K=1,route_all / K=2,route_all / K=6,route_all / seed 1,route_all / no RE,cluster / no RE"
