@@ -3,7 +3,6 @@ exactly; the data stream shards by reader and resumes where it stopped; bad inpu
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
@@ -45,13 +44,14 @@ def dataset(tmp_path_factory) -> Path:
     return _write_dataset(tmp_path_factory.mktemp("data") / "ds")
 
 
-def test_tiny_overfits_one_batch_within_seconds():
+def test_tiny_overfits_one_batch():
+    """The tiny preset learns: 300 steps at most cut the loss on one batch tenfold (its speed is
+    measured by benchmarks/bench_model.py, not asserted here)."""
     torch.manual_seed(0)
     model = Int2PlannerModel(TINY)
     builder = FeatureBuilder(TINY.features)
     batch = collate([builder.build_sample(make_scenario(seed=s)) for s in range(4)])
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.0)
-    start = time.perf_counter()
     first = None
     for _ in range(300):
         loss = int2planner_loss(model(batch, all_iterations=True), batch)["loss"]
@@ -61,9 +61,7 @@ def test_tiny_overfits_one_batch_within_seconds():
         opt.step()
         if float(loss) * 10 <= first:
             break
-    elapsed = time.perf_counter() - start
     assert float(loss) * 10 <= first, f"loss {first:.2f} -> {float(loss):.2f}"
-    assert elapsed < 30.0
 
 
 def _cfg(data: Path, out: Path, steps: int) -> TrainConfig:
@@ -158,6 +156,11 @@ def test_cosine_schedule_steps_the_lr_and_resumes_exactly(dataset, tmp_path):
     ckpt = torch.load(tmp_path / "resumed" / "checkpoints" / "last.ckpt", weights_only=True)
     lr_now = ckpt["optimizer_states"][0]["param_groups"][0]["lr"]
     assert lr_now == pytest.approx(1e-3 * lr_factor(2, "cosine", 4, 1))
+    # a resume with other optimizer settings would silently change the run: refused
+    with pytest.raises(InputError, match="--lr: .* trained with lr = 0.001"):
+        train(TrainConfig(**{**cfg(tmp_path / "resumed", 4).__dict__, "lr": 2e-3}))
+    with pytest.raises(InputError, match="--lr-schedule"):
+        train(TrainConfig(**{**_cfg(dataset, tmp_path / "resumed", 4).__dict__, "lr": 1e-3}))
     train(cfg(tmp_path / "resumed", 4))
     resumed, direct = (
         load_file(str(tmp_path / "resumed" / "model.safetensors")),
@@ -181,6 +184,8 @@ def test_bad_input_is_an_input_error(tmp_path, dataset):
         TrainConfig(data=dataset, out=tmp_path / "r", max_steps=10, lr_schedule="cosine", warmup_steps=10)
     with pytest.raises(InputError, match="--lr-schedule"):
         TrainConfig(data=dataset, out=tmp_path / "r", lr_schedule="step")
+    with pytest.raises(InputError, match="cosine only"):
+        TrainConfig(data=dataset, out=tmp_path / "r", warmup_steps=5)
 
 
 def test_fit_intentions_command(dataset, tmp_path):

@@ -150,7 +150,8 @@ def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
     type=click.Choice(["constant", "cosine"]),
     default="constant",
     show_default=True,
-    help="constant (the paper's) or cosine: warm-up, then decay to 1% of --lr at --max-steps.",
+    help="constant (the paper's) or cosine: warm-up, then decay to 1% of --lr at --schedule-steps "
+    "(default --max-steps). A resumed run must keep its optimizer flags.",
 )
 @click.option("--warmup-steps", type=int, default=0, show_default=True, help="Linear warm-up (cosine).")
 @click.option(

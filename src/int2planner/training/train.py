@@ -78,6 +78,8 @@ class TrainConfig:
             raise InputError(f"--lr {self.lr} must be > 0 and --weight-decay {self.weight_decay} >= 0")
         if self.lr_schedule not in LR_SCHEDULES:
             raise InputError(f"--lr-schedule {self.lr_schedule}: expected one of {', '.join(LR_SCHEDULES)}")
+        if self.lr_schedule == "constant" and (self.warmup_steps or self.schedule_steps is not None):
+            raise InputError("--warmup-steps and --schedule-steps apply to --lr-schedule cosine only")
         if self.schedule_steps is not None and self.schedule_steps < 1:
             raise InputError(f"--schedule-steps {self.schedule_steps}: expected >= 1")
         total = self.schedule_steps or self.max_steps
@@ -151,8 +153,9 @@ def _intentions(cfg: TrainConfig, model_cfg: Int2PlannerConfig, ds: Dataset) -> 
     return pts
 
 
-def _checkpoint_step(path: Path) -> int:
-    """The step of a Lightning checkpoint; a torn or foreign file is an InputError, not a resume."""
+def _checkpoint_step(path: Path, optimizer: dict[str, Any]) -> int:
+    """The step of a Lightning checkpoint to resume; a torn or foreign file, or one trained with
+    other optimizer settings (``optimizer``: the module's lr hyper-parameters), is an InputError."""
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises RuntimeError / pickle errors / EOFError on torn files
@@ -160,6 +163,18 @@ def _checkpoint_step(path: Path) -> int:
             f"{path}: unreadable checkpoint ({type(e).__name__}); delete it to resume from the "
             "step*.ckpt beside it, or use a new --out"
         ) from None
+    saved = {"lr_schedule": "constant", **ckpt.get("hyper_parameters", {})}
+    keys = ["lr", "weight_decay", "lr_schedule"]
+    if optimizer["lr_schedule"] != "constant":
+        keys += ["total_steps", "warmup_steps"]
+    flag = {"total_steps": "--max-steps/--schedule-steps"}
+    for k in keys:
+        if k in saved and saved[k] != optimizer[k]:
+            raise InputError(
+                f"{flag.get(k, '--' + k.replace('_', '-'))}: the run in {path.parent.parent} was "
+                f"trained with {k} = {saved[k]}, not {optimizer[k]}; resume with the same settings "
+                "or use a new --out"
+            )
     return int(ckpt.get("global_step", 0))
 
 
@@ -186,7 +201,14 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     last = cfg.out / LAST_CKPT
-    resume_step = _checkpoint_step(last) if last.is_file() else 0
+    optimizer = {
+        "lr": float(cfg.lr),
+        "weight_decay": float(cfg.weight_decay),
+        "lr_schedule": cfg.lr_schedule,
+        "total_steps": int(cfg.schedule_steps or cfg.max_steps),
+        "warmup_steps": int(cfg.warmup_steps),
+    }
+    resume_step = _checkpoint_step(last, optimizer) if last.is_file() else 0
     train_stream = ScenarioStream(
         cfg.data,
         cfg.train_split,
@@ -204,14 +226,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         val_stream = ScenarioStream(cfg.data, cfg.val_split, model_cfg.features, intentions, infinite=False)
         val_loader = make_loader(val_stream, cfg.batch_size, min(cfg.num_workers, 1))
 
-    module = Int2PlannerModule(
-        model_cfg.to_dict(),
-        lr=cfg.lr,
-        weight_decay=cfg.weight_decay,
-        lr_schedule=cfg.lr_schedule,
-        total_steps=cfg.schedule_steps or cfg.max_steps,
-        warmup_steps=cfg.warmup_steps,
-    )
+    module = Int2PlannerModule(model_cfg.to_dict(), **optimizer)
     checkpoint = ModelCheckpoint(
         dirpath=cfg.out / "checkpoints",
         filename="step{step}",
