@@ -53,7 +53,7 @@ def front_from_centre(xy: np.ndarray, heading: float, length: float) -> np.ndarr
     return xy + 0.5 * length * np.array([np.cos(heading), np.sin(heading)])
 
 
-FRONT_PATH_STEPS = 100  # 10 s of front-bumper positions kept per vehicle (reactive mode)
+FRONT_PATH_POINTS = 100  # front-bumper positions kept per vehicle (reactive mode), >= 5 cm apart
 
 
 def box_from_front_path(path: np.ndarray, length: float) -> tuple[np.ndarray, float]:
@@ -238,7 +238,7 @@ class SumoWorld:
                     self._place(ls.vehicle, self.ego_id, ego_centre, ego_heading, self.ego_length)
                 except ls.TraCIException:
                     # far off the network: the ego leaves SUMO (others no longer see it); the
-                    # metrics still score its logged box against the map and the other agents
+                    # metrics still score its simulated box against the map and the other agents
                     ls.vehicle.unsubscribe(self.ego_id)  # else the next step asks for it
                     ls.vehicle.remove(self.ego_id)
                     self.ego_in_sumo = False
@@ -281,13 +281,22 @@ class SumoWorld:
     def _record_fronts(self) -> None:
         from libsumo import constants as tc
 
+        dt = self.scenario.dt
         for aid, r in self._ls.vehicle.getAllSubscriptionResults().items():
-            if tc.VAR_POSITION in r:
-                path = self._fronts.get(aid)
-                if path is None:
-                    path = self._fronts[aid] = deque(maxlen=FRONT_PATH_STEPS)
-                x, y = r[tc.VAR_POSITION][:2]
-                path.append((x, y, np.radians(90.0 - r[tc.VAR_ANGLE])))
+            if tc.VAR_POSITION not in r:
+                continue
+            x, y = r[tc.VAR_POSITION][:2]
+            h = np.radians(90.0 - r[tc.VAR_ANGLE])
+            path = self._fronts.get(aid)
+            if path:
+                d = np.hypot(x - path[-1][0], y - path[-1][1])
+                if d > 2.0 + 1.5 * dt * abs(r.get(tc.VAR_SPEED, 0.0)):  # a teleport: a new path
+                    path.clear()
+                elif d < 0.05:  # standing: the path keeps a distance, not a time window
+                    continue
+            if path is None:
+                path = self._fronts[aid] = deque(maxlen=FRONT_PATH_POINTS)
+            path.append((x, y, h))
 
     def observe(self, centre: np.ndarray) -> Observation:
         """Reactive mode: every SUMO agent (except the ego) within ``agent_radius_m`` of ``centre``
@@ -311,8 +320,11 @@ class SumoWorld:
             t, length, width = self._info(aid, person)
             h = np.radians(90.0 - angle)
             path = None if person else self._fronts.get(aid)
-            if path:  # vehicles: the box along the driven path, as in the dataset
-                xy, h = box_from_front_path(np.asarray(path, float), length)
+            if path:  # vehicles: the box along the driven path (up to the front now), as in the dataset
+                pts = np.asarray(path, float)
+                if np.hypot(pos[0] - pts[-1, 0], pos[1] - pts[-1, 1]) > 1e-6:
+                    pts = np.vstack([pts, [pos[0], pos[1], h]])
+                xy, h = box_from_front_path(pts, length)
             else:  # persons (and a vehicle not seen stepping yet): half a length behind the front
                 xy = np.asarray(pos[:2], float) - 0.5 * length * np.array([np.cos(h), np.sin(h)])
             c, s = np.cos(h), np.sin(h)
