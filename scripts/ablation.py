@@ -1,4 +1,4 @@
-"""The paper's ablations (Tables 2-5), trained and evaluated the same way on this machine.
+"""The paper's ablations (Tables 2-6), trained and evaluated the same way on this machine.
 
 Each variant is the same preset with one set of switches, trained with ``int2planner train`` for
 the same number of steps on the same data with the same seed, then evaluated open-loop with
@@ -86,9 +86,15 @@ def run(cmd: list[str], log: Path, env: dict[str, str]) -> None:
 CL_KEYS = {"nonreactive": "nr_cl", "reactive": "r_cl"}
 
 
-def run_variant(v: Variant, args: argparse.Namespace, threads: int, row: dict | None) -> dict:
+def settings_of(args: argparse.Namespace) -> dict:
+    """What makes rows comparable: recorded in each row, checked when ``--out`` is reused."""
+    keys = ("preset", "max_steps", "batch_size", "lr", "lr_schedule", "warmup_steps")
+    return {k: getattr(args, k) for k in keys} | {"data": str(args.data), "eval_data": str(args.eval_data)}
+
+
+def run_variant(v: Variant, args: argparse.Namespace, threads: int, row: dict | None, save) -> None:
     """Train and evaluate one variant (unless ``row`` has that already), then simulate it closed
-    loop in the ``--closed-loop-modes`` it has no score for; returns its row of ``ablation.json``."""
+    loop in the ``--closed-loop-modes`` it has no score for; ``save(row)`` after each stage."""
     exe = [sys.executable, "-m", "int2planner.cli"]
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     run_dir = args.out / _slug(v.name)
@@ -104,13 +110,15 @@ def run_variant(v: Variant, args: argparse.Namespace, threads: int, row: dict | 
         train += ["--val-every", str(args.max_steps), "--val-batches", "20", "--checkpoint-every", "250"]
         train += ["--precision", "bf16-mixed", "--quiet", *v.flags()]
         run(train, log, env)
-        train_s = time.perf_counter() - t
+        train_s = time.perf_counter() - t  # of this invocation (a resumed run: its last part)
         eval_json = run_dir / "eval.json"
         evaluate = [*exe, "evaluate", "--data", str(args.eval_data), "--planner", "int2planner"]
         evaluate += ["--checkpoint", str(run_dir), "--out", str(eval_json), "--quiet"]
         run(evaluate, log, env)
         ev = json.loads(eval_json.read_text())
-        row.update({"flags": v.flags(), "train_s": round(train_s, 1), **{k: ev[k] for k in METRICS}})
+        row.update({"flags": v.flags(), "settings": settings_of(args), "train_s": round(train_s, 1)})
+        row.update({k: ev[k] for k in METRICS})
+        save(row)
     for mode in args.closed_loop_modes if args.closed_loop_data else ():
         if CL_KEYS[mode] in row:
             continue
@@ -123,7 +131,7 @@ def run_variant(v: Variant, args: argparse.Namespace, threads: int, row: dict | 
         row[CL_KEYS[mode]] = res["score"]
         row[f"{CL_KEYS[mode]}_scenarios"] = res["scenarios"]
         row[f"{CL_KEYS[mode]}_failed"] = len(res["failed"])
-    return row
+        save(row)
 
 
 def write_table(results: dict, out: Path) -> str:
@@ -213,14 +221,25 @@ def main() -> None:
     known = {v.name for v in VARIANTS}
     wanted = [n.strip() for n in args.variants.split(",")] if args.variants != "all" else sorted(known)
     unknown = [n for n in wanted if n not in known]
-    if unknown:
-        sys.exit(f"error: unknown variants {unknown}; valid: {', '.join(v.name for v in VARIANTS)}")
+    if unknown:  # ap.error: one line, exit 2
+        ap.error(f"--variants: unknown {unknown}; valid: {', '.join(v.name for v in VARIANTS)}")
+    bad_modes = [m for m in args.closed_loop_modes if m not in CL_KEYS]
+    if bad_modes:
+        ap.error(f"--closed-loop-modes: unknown {bad_modes}; valid: {', '.join(CL_KEYS)}")
+    for flag, path in (
+        ("--data", args.data),
+        ("--eval-data", args.eval_data),
+        ("--closed-loop-data", args.closed_loop_data),
+    ):
+        if path is not None and not (path / "manifest.json").is_file():
+            ap.error(f"{flag} {path}: not a dataset folder (no manifest.json)")
     args.out.mkdir(parents=True, exist_ok=True)
     results_path = args.out / "ablation.json"
     results = json.loads(results_path.read_text()) if results_path.exists() else {}
-    bad_modes = [m for m in args.closed_loop_modes if m not in CL_KEYS]
-    if bad_modes:
-        sys.exit(f"error: unknown --closed-loop-modes {bad_modes}; valid: {', '.join(CL_KEYS)}")
+    mine = settings_of(args)
+    other = [n for n, r in results.items() if n in wanted and r.get("settings") != mine]
+    if other:
+        ap.error(f"--out {args.out}: rows {other} were made with other settings; use a new --out")
     cl_wanted = [CL_KEYS[m] for m in args.closed_loop_modes] if args.closed_loop_data else []
     todo = [
         v
@@ -229,19 +248,30 @@ def main() -> None:
     ]
     threads = max(1, (os.cpu_count() or 1) // max(1, args.workers))
 
-    def job(v: Variant) -> None:
-        row = run_variant(v, args, threads, results.get(v.name))
-        with _LOCK:
-            results[v.name] = row
-            tmp = results_path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(results, indent=1))
-            tmp.replace(results_path)
-            cl = "".join(f", {k} {row[k]:.3f}" for k in CL_KEYS.values() if k in row)
-            print(f"done {v.name}: plan ADE {row['plan_ade']:.3f} m, OLS {row['ols']:.3f}{cl}", flush=True)
+    def job(v: Variant) -> int:
+        def save(row: dict) -> None:
+            with _LOCK:
+                results[v.name] = row
+                tmp = results_path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(results, indent=1))
+                tmp.replace(results_path)
+                cl = "".join(f", {k} {row[k]:.3f}" for k in CL_KEYS.values() if k in row)
+                print(f"{v.name}: plan ADE {row['plan_ade']:.3f} m, OLS {row['ols']:.3f}{cl}", flush=True)
+
+        try:
+            run_variant(v, args, threads, results.get(v.name), save)
+        except subprocess.CalledProcessError as e:
+            log = args.out / _slug(v.name) / "ablation.log"
+            print(f"error: variant {v.name!r} failed (exit {e.returncode}); see {log}", file=sys.stderr)
+            return e.returncode
+        return 0
 
     with ThreadPoolExecutor(max_workers=max(1, args.workers)) as pool:
-        for f in [pool.submit(job, v) for v in todo]:
-            f.result()
+        futures = [pool.submit(job, v) for v in todo]
+        for f in futures:
+            if rc := f.result():  # stop at the first failure: pending variants never start
+                pool.shutdown(wait=True, cancel_futures=True)
+                sys.exit(rc)
     table = write_table(results, args.out)
     if LAYER_VARIANT in results:
         table += "\n" + layer_table(args, threads)
