@@ -2,7 +2,8 @@
 # The exact commands behind the bundled checkpoint, the result tables in docs/results.md and the
 # ablation tables in docs/ablation.md.
 # Run from the repository root with the venv active (`. .venv/bin/activate`). On the 2-core
-# development machine: data ~5 min, training ~55 min, evaluation ~2 min, simulation ~30 min.
+# development machine: data ~5 min, training ~55 min, evaluation ~2 min, simulation ~30 min,
+# ablation ~2 h.
 # Every step resumes where it stopped if interrupted (rerun the script).
 set -euo pipefail
 RUNS=${RUNS:-runs}
