@@ -79,6 +79,17 @@ class SimulateConfig:
 _STATE: dict[str, Any] = {}
 
 
+def _limit_threads(threads: int) -> None:
+    """Worker initializer: ``threads`` intra-op threads for torch (and OpenMP), so that N workers
+    with a learned planner do not oversubscribe the cores."""
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(threads)
+
+
 def _worker_state(data: str, spec: PlannerSpec) -> tuple[Any, Planner]:
     from int2planner.store import Dataset
 
@@ -243,7 +254,10 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
                 raise
             record(entry)
     else:
-        with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn")) as pool:
+        threads = max(1, (os.cpu_count() or 1) // config.workers)  # one core's share each
+        with ProcessPoolExecutor(
+            config.workers, mp_context=get_context("spawn"), initializer=_limit_threads, initargs=(threads,)
+        ) as pool:
             futures = [pool.submit(simulate_one, data, sid, config.planner, config.episode) for sid in todo]
             for fut in as_completed(futures):
                 record(fut.result())
