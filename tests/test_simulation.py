@@ -70,10 +70,11 @@ class SlowPlanner(LogReplayPlanner):
         return super().compute_trajectory(planner_input)
 
 
-class SpinPlanner(RaisingPlanner):
+class OffRoadPlanner(RaisingPlanner):
     """Steers the ego off the road: straight on at 5 m/s, square to its start heading, across
-    lanes and kerbs: the kind of plan after which libsumo 1.28 segfaulted when the ego was
-    placed again."""
+    lanes and kerbs, so that SUMO leaves it off every lane. (Placing such an ego again segfaulted
+    libsumo 1.28 after one particular learned plan; this plan does not reproduce the crash, the
+    test checks that the ego leaves SUMO.)"""
 
     def initialize(self, initialization) -> None:
         self.heading: float | None = None
@@ -154,12 +155,12 @@ def test_failing_planner_is_recorded(cl_ds, tmp_path, planner, reason):
 
 
 @pytest.mark.parametrize("mode", ["nonreactive", "reactive"])
-def test_an_ego_spun_off_the_lanes_leaves_sumo_instead_of_crashing_it(cl_ds, tmp_path, mode):
+def test_an_ego_steered_off_the_lanes_leaves_sumo(cl_ds, tmp_path, mode):
     # a subprocess, so that a libsumo segfault fails this test rather than killing pytest
     out = tmp_path / "spin.json"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}
     cmd = [sys.executable, "-m", "int2planner.cli", "simulate", "--data", str(cl_ds), "--mode", mode]
-    cmd += ["--planner", "test_simulation:SpinPlanner", "--out", str(out), "--quiet"]
+    cmd += ["--planner", "test_simulation:OffRoadPlanner", "--out", str(out), "--quiet"]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     r = json.loads(out.read_text())

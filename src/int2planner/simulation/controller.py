@@ -13,8 +13,9 @@ Tracking is decoupled, as in nuPlan's ``LQRTracker``:
   on the progress and speed errors (a double integrator, weights ``q_progress``, ``q_speed``,
   ``r_accel``); exact on constant-speed and constant-acceleration references. The fit spans the
   whole tracking horizon (1 s), as nuPlan's velocity fit does: over 0.4 s, the jitter of a
-  learned plan's points (a few decimetres) became accelerations of several m/s^2, and the ego
-  sped up to 20 m/s where the plan and the expert slowed to a stop;
+  learned plan's points (a few decimetres) became accelerations of several m/s^2 (in
+  ``test_replanned_jittery_reference_keeps_its_speed`` a replanned 10 m/s plan with +/- 0.25 m
+  jitter reached 19 m/s within 3 s);
 - lateral: a discrete finite-horizon LQR on (lateral error, heading error, steering angle minus
   the curvature feed-forward angle) with the steering rate as input, its gains tabulated over speed.
 """
