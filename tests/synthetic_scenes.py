@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from int2planner.features.geometry import arc_length, interp_polyline, tangent_at
+from int2planner.geometry import arc_length, interp_polyline, tangent_at
 from int2planner.scenario.containers import AgentTracks, MapData, Ragged, Route, Scenario, TrafficLights
 from int2planner.scenario.types import AgentType, LaneKind, TrafficLightState
 

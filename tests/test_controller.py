@@ -5,17 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from int2planner.simulation.controller import (
+from int2planner.dynamics import (
     EgoStateIndex as E,
 )
-from int2planner.simulation.controller import (
+from int2planner.dynamics import (
     KinematicBicycle,
     LQRTracker,
     VehicleParams,
+    fit_reference,
     state_from_kinematics,
     track,
-    wrap_angle,
 )
+from int2planner.geometry import wrap_angle
 
 DT = 0.1
 
@@ -143,23 +144,78 @@ def test_params_checked():
         VehicleParams(max_decel=1.0)
 
 
-@pytest.mark.parametrize("fit_steps", [4, 10])
-def test_replanned_jittery_reference_keeps_its_speed(fit_steps):
-    """A learned planner's points jitter: here each replanned 10 m/s plan has every point off by
-    +/- 0.25 m along the track. Fitted over the whole 1 s horizon the speed stays near 10 m/s;
-    over 0.4 s (the former default) the jitter drove the ego to 19 m/s within 3 s."""
-    tracker = LQRTracker(fit_steps=fit_steps)
-    state = _state(v=10.0)
+def _replanned(v: float, sig_lon: float, sig_lat: float, sig_head: float, seed: int = 0, steps: int = 40):
+    """Closed loop on a straight road: every 0.1 s a fresh 8 s plan at ``v`` [m/s] from where the
+    jitter-free plan is now, each point off by N(0, sig) along [m], across [m] and in heading
+    [rad], as a learned planner's are. Returns the largest distance [m] of the ego from the
+    jitter-free plan and the largest speed error [m/s] over ``steps`` steps."""
+    rng = np.random.default_rng(seed)
+    tracker = LQRTracker()
+    state = _state(v=v)
     t = np.arange(1, 81) * DT
-    jitter = 0.25 * np.where(np.arange(80) % 3 == 0, 1.0, -0.5)  # a fixed pattern, mean 0
-    speeds = []
-    for _ in range(30):  # replan every step from the ego's position, as in closed loop
-        x = state[0, E.X] + 10.0 * t + jitter
-        ref = np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None]
+    err, dv = 0.0, 0.0
+    for k in range(steps):
+        x = v * (k * DT + t) + rng.normal(0.0, sig_lon, 80)
+        ref = np.stack([x, rng.normal(0.0, sig_lat, 80), rng.normal(0.0, sig_head, 80)], -1)[None]
         state = track(state, ref, 1, tracker=tracker)[:, 0]
-        speeds.append(state[0, E.SPEED])
-    drift = np.abs(np.array(speeds) - 10.0).max()
-    if fit_steps == 10:
-        assert drift < 0.5, speeds
-    else:
-        assert drift > 4.0, speeds
+        err = max(err, float(np.hypot(state[0, E.X] - v * (k + 1) * DT, state[0, E.Y])))
+        dv = max(dv, abs(float(state[0, E.SPEED]) - v))
+    return err, dv
+
+
+@pytest.mark.parametrize("v", [0.0, 0.5, 1.0, 2.0])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_longitudinal_jitter_at_low_speed_is_not_speed(v, seed):
+    """0.25 m of jitter along the track: summed point distances would read it as 2-3 m/s (a stopped
+    ego was driven to 1.8 m/s); the fitted profile keeps the ego on the jitter-free plan."""
+    err, dv = _replanned(v, 0.25, 0.0, 0.0, seed)
+    assert err < 0.2 and dv < 0.3, (err, dv)
+
+
+@pytest.mark.parametrize("v", [10.0, 15.0, 20.0])
+@pytest.mark.parametrize(
+    ("sig_lat", "sig_head"), [(0.05, 0.0), (0.0, 0.05), (0.13, 0.05)], ids=["lateral", "heading", "both"]
+)
+def test_lateral_and_heading_jitter_at_speed_does_not_steer(v, sig_lat, sig_head):
+    """5-13 cm lateral and 3 degrees heading jitter at 10-20 m/s: differentiated headings made
+    the ego drift 5.85 m sideways in 3 s; it must stay within 0.2 m of the plan over 4 s."""
+    err, dv = _replanned(v, 0.13, sig_lat, sig_head)
+    assert err < 0.2 and dv < 0.3, (err, dv)
+
+
+def test_jittery_circle_is_tracked():
+    """A replanned 8 m/s circle of radius 20 m with 0.1 m jitter in every direction."""
+    rng = np.random.default_rng(3)
+    radius, v = 20.0, 8.0
+    state = _state(v=v, steer=np.arctan(2.7 / radius))
+    tracker = LQRTracker()
+    worst = 0.0
+    for k in range(60):
+        ref = _circle_reference(radius, v, 80 + k)[:, k:].copy()
+        ref[0, :, :2] += rng.normal(0.0, 0.1, (80, 2))
+        ref[0, :, 2] += rng.normal(0.0, 0.03, 80)
+        state = track(state, ref, 1, tracker=tracker)[:, 0]
+        worst = max(worst, abs(float(np.linalg.norm(state[0, :2] - [0.0, radius])) - radius))
+    assert worst < 0.2
+
+
+def test_fit_is_exact_on_constant_acceleration_and_reads_curvature():
+    t = np.arange(1, 81) * DT
+    x = 5.0 * t + 0.5 * 1.5 * t**2
+    prof = fit_reference(np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None])
+    np.testing.assert_allclose(prof.speed[0, 1:-1], 5.0 + 1.5 * t[1:-1], atol=1e-6)
+    np.testing.assert_allclose(prof.accel[0, 2:-2], 1.5, atol=1e-6)
+    np.testing.assert_allclose(prof.progress[0], x - x[0], atol=1e-6)
+    circle = fit_reference(_circle_reference(20.0, 8.0, 80))
+    np.testing.assert_allclose(circle.curvature[0, 10:-10], 1 / 20.0, rtol=0.02)
+
+
+def test_hard_braking_is_kept_by_the_fit():
+    """A stop at 5 m/s^2 from 12 m/s (2.4 s, 14.4 m) survives the jerk penalty: the ego stops
+    within 0.3 m of the plan's stop."""
+    t = np.arange(1, 81) * DT
+    tc = np.minimum(t, 2.4)
+    x = 12.0 * tc - 2.5 * tc**2
+    out = track(_state(v=12.0), np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None], 60)
+    assert abs(out[0, -1, E.X] - 14.4) < 0.3
+    assert out[0, -1, E.SPEED] < 0.05

@@ -21,8 +21,8 @@ from int2planner.features import (
     fit_intention_points,
     route_intention_points,
 )
-from int2planner.features.geometry import arc_length, project_to_polyline
 from int2planner.features.intentions import RoutePath, endpoints_in_own_frame
+from int2planner.geometry import arc_length, project_to_polyline
 from int2planner.model import get_preset
 from int2planner.planners import (
     PlannerInitialization,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from int2planner.geometry import box_corners, boxes_overlap
 from int2planner.metrics.closed_loop import EpisodeContext, EpisodeLog, combine, score_episode
 from int2planner.metrics.closed_loop.collisions import (
     CollisionType,
@@ -17,7 +18,6 @@ from int2planner.metrics.closed_loop.drivable_area import (
     max_corner_distance_outside,
 )
 from int2planner.metrics.closed_loop.driving_direction import driving_direction_compliance, max_wrong_way_m
-from int2planner.metrics.closed_loop.geometry import box_corners, boxes_overlap
 from int2planner.metrics.closed_loop.progress import ego_is_making_progress, progress_ratio
 from int2planner.metrics.closed_loop.speed_limit import speed_limit_compliance
 from int2planner.metrics.closed_loop.ttc import time_to_collision, time_to_collision_within_bound

@@ -16,7 +16,7 @@ from int2planner.features import (
     RouteFeature,
     collate,
 )
-from int2planner.features.geometry import from_frame
+from int2planner.geometry import from_frame
 from int2planner.model import Int2PlannerConfig, Int2PlannerModel, count_parameters, get_preset, preset_names
 from int2planner.model.io import load_model, save_model
 from int2planner.planners import planner_initialization_from_scenario, planner_input_from_scenario

@@ -24,7 +24,13 @@ from int2planner.features.columns import (
     RouteFeature,
 )
 from int2planner.features.config import EgoIntention, FeatureConfig
-from int2planner.features.geometry import (
+from int2planner.features.intentions import (
+    IntentionPoints,
+    RoutePath,
+    agent_intentions_in_ego_frame,
+    route_intention_points,
+)
+from int2planner.geometry import (
     arc_length,
     interp_polyline,
     project_to_polyline,
@@ -32,12 +38,6 @@ from int2planner.features.geometry import (
     tangent_at,
     to_frame,
     wrap_angle,
-)
-from int2planner.features.intentions import (
-    IntentionPoints,
-    RoutePath,
-    agent_intentions_in_ego_frame,
-    route_intention_points,
 )
 from int2planner.planners.base import (
     DT_S,

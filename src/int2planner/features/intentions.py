@@ -19,7 +19,7 @@ import numpy as np
 from scipy.cluster.vq import kmeans2
 
 from int2planner.errors import InputError
-from int2planner.features.geometry import interp_polyline
+from int2planner.geometry import interp_polyline
 from int2planner.scenario.containers import Scenario
 from int2planner.scenario.types import AgentState, AgentType
 

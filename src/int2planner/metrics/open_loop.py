@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from int2planner.geometry import wrap_angle
 from int2planner.planners.base import PoseIndex
-from int2planner.simulation.controller import wrap_angle
 
 MISS_THRESHOLD_M = 2.0  # top-1 plan FDE above this is a miss (the standard definition)
 NMS_THRESHOLD_M = 2.5  # endpoint non-maximum suppression distance for minADE6 / minFDE6

@@ -12,11 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from int2planner.dynamics import VehicleParams, state_from_kinematics
+from int2planner.geometry import wrap_angle
 from int2planner.planners.base import DT_S, PlannerInput, PoseIndex
 from int2planner.scenario.containers import MapData, Route
 from int2planner.scenario.lanegraph import LaneGraph, nearest_lanes
 from int2planner.scenario.types import AgentState, TrafficLightState
-from int2planner.simulation.controller import VehicleParams, state_from_kinematics, wrap_angle
 
 DEFAULT_SPEED_LIMIT = 13.89  # [m/s] (50 km/h) where the map does not know the limit
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from int2planner.dynamics import VehicleParams
 from int2planner.planners.base import Planner, PlannerInitialization, PlannerInput, Trajectory
 from int2planner.planners.common import (
     IDMParams,
@@ -17,7 +18,6 @@ from int2planner.planners.common import (
     speed_limit_at,
 )
 from int2planner.scenario.lanegraph import LaneGraph
-from int2planner.simulation.controller import VehicleParams
 
 PLAN_STEPS = 80
 

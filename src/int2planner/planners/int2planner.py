@@ -16,7 +16,7 @@ import torch
 from int2planner.errors import InputError
 from int2planner.features.batch import collate
 from int2planner.features.builder import EGO_ROW, FeatureBuilder, PlannerFeatures
-from int2planner.features.geometry import from_frame, wrap_angle
+from int2planner.geometry import from_frame, wrap_angle
 from int2planner.model.io import load_model
 from int2planner.planners.base import Planner, PlannerInitialization, PlannerInput, Predictions, Trajectory
 

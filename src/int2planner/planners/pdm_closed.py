@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import savgol_filter
 
+from int2planner.dynamics import EgoStateIndex as E
+from int2planner.dynamics import LQRTracker, VehicleParams, state_from_kinematics, track
 from int2planner.metrics.closed_loop.comfort import ComfortBounds  # nuPlan's bounds, one definition
 from int2planner.planners.base import DT_S, Planner, PlannerInitialization, PlannerInput, Trajectory
 from int2planner.planners.common import (
@@ -40,8 +42,6 @@ from int2planner.planners.common import (
 )
 from int2planner.scenario.lanegraph import LaneGraph, nearest_lanes
 from int2planner.scenario.types import AgentState, AgentType
-from int2planner.simulation.controller import EgoStateIndex as E
-from int2planner.simulation.controller import LQRTracker, VehicleParams, state_from_kinematics, track
 
 
 @dataclass(frozen=True)

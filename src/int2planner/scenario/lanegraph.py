@@ -15,6 +15,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from int2planner.geometry import angle_diff
 from int2planner.scenario.containers import MapData, Ragged
 from int2planner.scenario.types import LaneKind
 
@@ -107,7 +108,7 @@ class LaneGraph:
         pa, pb = self.map.centerline[a], self.map.centerline[b]
         ha = np.arctan2(*(pa[-1] - pa[-2])[::-1])
         hb = np.arctan2(*(pb[-1] - pb[0])[::-1]) if len(pb) > 1 else ha
-        return float(np.angle(np.exp(1j * (hb - ha))))
+        return float(angle_diff(hb, ha))
 
     def secondary_routes(
         self,
@@ -249,7 +250,7 @@ def nearest_lanes(
     dist = np.linalg.norm(proj - xy, axis=1)
     if heading is not None:
         seg_h = np.arctan2(d[:, 1], d[:, 0])
-        dh = np.abs(np.angle(np.exp(1j * (seg_h - heading))))
+        dh = np.abs(angle_diff(seg_h, heading))
         dist = np.where(dh <= max_heading_diff, dist, np.inf)
     best = np.full(m.num_lanes, np.inf)
     np.minimum.at(best, seg_owner, dist)

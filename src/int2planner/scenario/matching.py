@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from int2planner.geometry import angle_diff
 from int2planner.scenario.containers import MapData, Ragged, Route
 from int2planner.scenario.lanegraph import LaneGraph, cut_route, ragged_int
 
@@ -144,7 +145,7 @@ def match_trajectory(
         raise ValueError(f"map {m.map_id!r}: no drivable lane to match the ego's route to")
     pts, hs = _sample(np.asarray(xy, np.float64), np.asarray(heading, np.float64), spacing_m)
     dist, lane_h, _ = project_to_lanes(m, pts, drivable)
-    dh = np.abs(np.angle(np.exp(1j * (lane_h - hs[:, None]))))
+    dh = np.abs(angle_diff(lane_h, hs[:, None]))
     emission = (dist / SIGMA_DIST_M) ** 2 + (dh / SIGMA_HEADING_RAD) ** 2
     cand_list: list[np.ndarray] = []
     for i in range(len(pts)):
@@ -208,7 +209,7 @@ def entry_turn(m: MapData, a: int, b: int, span_m: float = 5.0) -> float:
     """Heading change [rad] from the last ``span_m`` of lane ``a`` to the first ``span_m`` of ``b``."""
     ha = _direction(m.centerline[a], True, span_m)
     hb = _direction(m.centerline[b], False, span_m)
-    return float(np.angle(np.exp(1j * (hb - ha))))
+    return float(angle_diff(hb, ha))
 
 
 def extend_forward(graph: LaneGraph, route: list[int], length_m: float) -> list[int]:

@@ -17,6 +17,7 @@ from functools import cached_property
 
 import numpy as np
 
+from int2planner.geometry import wrap_angle
 from int2planner.scenario.containers import Scenario
 from int2planner.scenario.types import AgentState, AgentType, LaneKind, ScenarioType
 
@@ -42,7 +43,7 @@ VEHICLE_TYPES = (AgentType.CAR, AgentType.BUS, AgentType.TRUCK, AgentType.TRICYC
 
 
 def _wrap(a: np.ndarray | float) -> np.ndarray:
-    return np.angle(np.exp(1j * np.asarray(a)))
+    return wrap_angle(a)
 
 
 @dataclass(frozen=True)

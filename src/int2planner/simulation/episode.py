@@ -14,17 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
-from int2planner.metrics.closed_loop import EpisodeLog, score_episode
-from int2planner.planners.base import HISTORY_STEPS, Planner, PlannerInput, Trajectory, initialization_for
-from int2planner.scenario.containers import AgentTracks, Scenario, TrafficLights
-from int2planner.scenario.types import AgentState
-from int2planner.simulation.controller import (
+from int2planner.dynamics import (
     EgoStateIndex,
     LQRTracker,
     VehicleParams,
     state_from_kinematics,
     track,
 )
+from int2planner.metrics.closed_loop import EpisodeLog, score_episode
+from int2planner.planners.base import HISTORY_STEPS, Planner, PlannerInput, Trajectory, initialization_for
+from int2planner.scenario.containers import AgentTracks, Scenario, TrafficLights
+from int2planner.scenario.types import AgentState
 from int2planner.simulation.world import Mode, SumoError, SumoWorld
 
 

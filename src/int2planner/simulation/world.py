@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from int2planner.geometry import wrap_angle
 from int2planner.scenario.containers import Scenario
 from int2planner.scenario.types import AgentState, AgentType
 from int2planner.sources.sumo import tools
@@ -334,7 +335,7 @@ class SumoWorld:
             types.append(t)
             lengths.append(length)
             widths.append(width)
-            rows.append([xy[0], xy[1], np.angle(np.exp(1j * h)), v * c - vl * s, v * s + vl * c])
+            rows.append([xy[0], xy[1], float(wrap_angle(h)), v * c - vl * s, v * s + vl * c])
         return Observation(
             ids=ids,
             types=np.array(types, np.int8),

@@ -31,9 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from int2planner.errors import InputError
+from int2planner.geometry import wrap_angle
 from int2planner.scenario.containers import MapData
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind
-from int2planner.sources.common import DEFAULT_SIZE_M, RawLog, velocity_from_positions, wrap_angle
+from int2planner.sources.common import DEFAULT_SIZE_M, RawLog, velocity_from_positions
 from int2planner.sources.mapbuild import AreaSpec, LaneSpec, build_map, lane_from_boundaries
 
 SOURCE = "av2"

@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from int2planner.geometry import wrap_angle
 from int2planner.scenario.containers import AgentTracks, MapData, Scenario, TrafficLights
 from int2planner.scenario.lanegraph import LaneGraph
 from int2planner.scenario.matching import recover_route
@@ -54,11 +55,6 @@ DEFAULT_SIZE_M: dict[AgentType, tuple[float, float]] = {
     AgentType.PEDESTRIAN: (0.7, 0.7),
     AgentType.STATIC: (1.0, 1.0),
 }
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from int2planner.geometry import angle_diff
 from int2planner.scenario.containers import MapData, Ragged
 from int2planner.scenario.types import AreaKind, LaneKind
 
@@ -175,7 +176,7 @@ def heading_at_end(pts: np.ndarray) -> float:
 
 
 def _angle_diff(a: float | np.ndarray, b: float | np.ndarray) -> np.ndarray:
-    return np.abs(np.angle(np.exp(1j * (np.asarray(a) - np.asarray(b)))))
+    return np.abs(angle_diff(a, b))
 
 
 # ---------------------------------------------------------------------------------------------

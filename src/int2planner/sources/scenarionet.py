@@ -37,8 +37,9 @@ from typing import Any
 import numpy as np
 
 from int2planner.errors import InputError
+from int2planner.geometry import wrap_angle
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind
-from int2planner.sources.common import DEFAULT_SIZE_M, RawLog, light_state_from_name, wrap_angle
+from int2planner.sources.common import DEFAULT_SIZE_M, RawLog, light_state_from_name
 from int2planner.sources.mapbuild import (
     DEFAULT_HALF_WIDTH_M,
     MAX_HALF_WIDTH_M,

@@ -38,9 +38,10 @@ from pathlib import Path
 import numpy as np
 
 from int2planner.errors import InputError
+from int2planner.geometry import wrap_angle
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind, TrafficLightState
 from int2planner.sources import protowire as pw
-from int2planner.sources.common import DEFAULT_SIZE_M, RawLog, wrap_angle
+from int2planner.sources.common import DEFAULT_SIZE_M, RawLog
 from int2planner.sources.mapbuild import (
     DEFAULT_HALF_WIDTH_M,
     MAX_HALF_WIDTH_M,

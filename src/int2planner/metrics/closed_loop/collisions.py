@@ -16,8 +16,8 @@ from enum import IntEnum
 import numpy as np
 import shapely
 
+from int2planner.geometry import Corner, boxes_overlap, relative_angle
 from int2planner.metrics.closed_loop.context import EpisodeContext
-from int2planner.metrics.closed_loop.geometry import Corner, boxes_overlap, relative_angle
 from int2planner.scenario.types import AgentState, AgentType
 
 STOPPED_SPEED_MPS = 5e-2

@@ -7,8 +7,8 @@ from functools import cached_property
 
 import numpy as np
 
+from int2planner.geometry import box_corners
 from int2planner.metrics.closed_loop.episode import EpisodeLog
-from int2planner.metrics.closed_loop.geometry import box_corners
 from int2planner.metrics.closed_loop.mapgeom import (
     MapGeometry,
     driven_lanes,

@@ -8,6 +8,7 @@ from functools import cached_property
 import numpy as np
 import shapely
 
+from int2planner.geometry import angle_diff
 from int2planner.scenario.containers import MapData
 from int2planner.scenario.types import AreaKind, LaneKind
 
@@ -137,9 +138,7 @@ def driven_lanes(geom: MapGeometry, xy: np.ndarray, heading: np.ndarray) -> np.n
         if len(cand) == 1:
             best = next(iter(cand))
         else:
-            diffs = {
-                c: abs(np.angle(np.exp(1j * (geom.lane_heading_at(c, xy[f]) - heading[f])))) for c in cand
-            }
+            diffs = {c: abs(angle_diff(geom.lane_heading_at(c, xy[f]), heading[f])) for c in cand}
             best = min(sorted(diffs), key=lambda c: diffs[c])
         out[f] = prev = best
     return out
@@ -149,7 +148,7 @@ def in_single_or_connected_lanes(geom: MapGeometry, corners: np.ndarray) -> np.n
     """(F,) bool: the ego's four corners (F, 4, 2) lie in one common lane, or the front corners
     share a lane connected to one the rear corners share (nuPlan's "common or connected route
     objects"); False when any corner is outside every drivable lane (e.g. mid lane change)."""
-    from int2planner.metrics.closed_loop.geometry import Corner
+    from int2planner.geometry import Corner
 
     f = corners.shape[0]
     sets = geom.lanes_containing(corners.reshape(-1, 2))

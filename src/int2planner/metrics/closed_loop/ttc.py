@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from int2planner.geometry import box_corners, boxes_overlap, relative_angle
 from int2planner.metrics.closed_loop.collisions import Collision
 from int2planner.metrics.closed_loop.context import EpisodeContext
-from int2planner.metrics.closed_loop.geometry import box_corners, boxes_overlap, relative_angle
 from int2planner.scenario.types import AgentState
 
 LEAST_MIN_TTC_S = 0.95

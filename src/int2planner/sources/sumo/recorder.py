@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from int2planner.geometry import wrap_angle
 from int2planner.scenario.types import AgentState, AgentType, TrafficLightState
 from int2planner.sources.sumo import tools
 from int2planner.sources.sumo.network import NetworkInfo
@@ -252,7 +253,7 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
                 st = buf.states[rows, k]
                 st[:, AgentState.X] = vals[:, 0]
                 st[:, AgentState.Y] = vals[:, 1]
-                st[:, AgentState.HEADING] = np.angle(np.exp(1j * np.radians(90.0 - vals[:, 2])))
+                st[:, AgentState.HEADING] = wrap_angle(np.radians(90.0 - vals[:, 2]))
                 # the sublane lateral speed is folded into the magnitude (SUMO's angle already
                 # turns with the lateral motion)
                 st[:, AgentState.VX] = np.hypot(vals[:, 3], vals[:, 4])

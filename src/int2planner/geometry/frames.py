@@ -1,13 +1,8 @@
-"""Small vectorised geometry: frame changes, polyline arc length, resampling and projection."""
+"""Frame changes and polylines (arc length, resampling, tangents, projection), vectorised."""
 
 from __future__ import annotations
 
 import numpy as np
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a), 2 * np.pi)
 
 
 def to_frame(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:

@@ -1,0 +1,161 @@
+"""A plan's poses -> smooth speed, acceleration, heading and curvature profiles (regularised fits).
+
+A tracker that differentiates a plan's raw points turns their jitter into speed and steering:
+summed point-to-point distances of a learned plan that moves 0.4 m in 1 s add up to 2.8 m, and
+headings differenced over 0.1 s swing by degrees. As nuPlan's LQR tracker does
+(``get_velocity_curvature_profiles_with_derivatives_from_poses``), the profiles here come from
+regularised least-squares fits instead, each a linear solve:
+
+1. positions: ``min sum |p_hat - p|^2 + jerk_penalty * sum |d^3 p_hat / dt^3|^2`` (a Whittaker
+   smoother with a jerk penalty; polynomials up to constant acceleration pass unchanged);
+2. headings: the direction of the smoothed path while the plan moves forwards (above
+   ``path_heading_speed``; the plan's own headings when it stands or creeps), unwrapped and
+   smoothed with ``heading_penalty * sum |d^2 h / dt^2|^2``;
+3. speed: the smoothed displacement projected on the smoothed heading (signed, so jitter does not
+   add up to speed), acceleration its derivative;
+4. curvature: ``min sum (v dt kappa - dh)^2 + curvature_rate_penalty * sum (d kappa / dt)^2``
+   (+ a small ridge), nuPlan's curvature fit, well posed at standstill.
+
+Shapes: ``B`` references of ``T`` poses at 0.1 s, 0.2 s, ... after the present.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from int2planner.geometry import wrap_angle
+
+DT_S = 0.1
+
+
+@dataclass(frozen=True)
+class ReferenceFitConfig:
+    """Penalties of the fits (see the module docstring); larger is smoother. ``jerk_penalty``
+    [s^6] sets the positions' cut-off at ``jerk_penalty^(-1/6)`` rad/s (0.5 Hz for 1e-3), so
+    decimetres of 10 Hz jitter vanish while a 5 m/s^2 stop keeps its place within 0.3 m
+    (tests/test_controller.py); ``heading_penalty`` [s^4] likewise for headings;
+    ``curvature_rate_penalty`` [s^2 / m^2 ... relative to (v dt)^2] smooths curvature where the
+    plan is slow."""
+
+    jerk_penalty: float = 1e-3
+    heading_penalty: float = 2e-4
+    curvature_rate_penalty: float = 1e-2
+    curvature_ridge: float = 1e-4
+    path_heading_speed: tuple[float, float] = (1.0, 3.0)  # [m/s] blend from plan to path headings
+    dt: float = DT_S
+
+    def __post_init__(self) -> None:
+        for name in ("jerk_penalty", "heading_penalty", "curvature_rate_penalty", "curvature_ridge"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"ReferenceFitConfig.{name}: {getattr(self, name)}, must be >= 0")
+        lo, hi = self.path_heading_speed
+        if not 0 <= lo < hi:
+            raise ValueError(
+                f"ReferenceFitConfig.path_heading_speed: {self.path_heading_speed}, need 0 <= lo < hi"
+            )
+        if self.dt <= 0:
+            raise ValueError(f"ReferenceFitConfig.dt: {self.dt}, must be > 0")
+
+
+@dataclass(frozen=True)
+class ReferenceProfile:
+    """Smoothed references, (B, T) each unless said, at 0.1 s, 0.2 s, ... after the present.
+
+    - ``xy``: (B, T, 2) smoothed positions [m]; ``heading`` [rad] (unwrapped);
+    - ``speed`` [m/s] (signed: negative if the plan moves backwards), ``accel`` [m/s^2];
+    - ``curvature`` [1/m]; ``progress`` [m]: signed distance along the path from row 0.
+    """
+
+    xy: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    curvature: np.ndarray
+    progress: np.ndarray
+
+    @property
+    def num_steps(self) -> int:
+        return int(self.heading.shape[1])
+
+    def window(self, start: int, length: int) -> ReferenceProfile:
+        """Rows [start, start + length) with progress re-based at ``start``."""
+        sl = slice(start, start + length)
+        prog = self.progress[:, sl]
+        return ReferenceProfile(
+            xy=self.xy[:, sl],
+            heading=self.heading[:, sl],
+            speed=self.speed[:, sl],
+            accel=self.accel[:, sl],
+            curvature=self.curvature[:, sl],
+            progress=prog - prog[:, :1],
+        )
+
+
+def _difference(n: int, order: int) -> np.ndarray:
+    """(n - order, n) finite-difference matrix of ``order``."""
+    d = np.eye(n)
+    for _ in range(order):
+        d = np.diff(d, axis=0)
+    return d
+
+
+@lru_cache(maxsize=64)
+def _smoother(n: int, order: int, penalty: float, dt: float) -> np.ndarray:
+    """(n, n) matrix of the Whittaker smoother ``(I + penalty / dt^(2 order) D'D)^-1``."""
+    if n <= order or penalty == 0:
+        return np.eye(n)
+    d = _difference(n, order)
+    m = np.eye(n) + (penalty / dt ** (2 * order)) * (d.T @ d)
+    out = np.linalg.inv(m)
+    out.setflags(write=False)
+    return out
+
+
+def fit_reference(poses: np.ndarray, config: ReferenceFitConfig | None = None) -> ReferenceProfile:
+    """Fit the profiles of ``poses`` (B, T, 3): x, y [m], heading [rad] at 0.1 s steps (T >= 2)."""
+    if poses.ndim != 3 or poses.shape[2] != 3 or poses.shape[1] < 2:
+        raise ValueError(f"poses: shape {poses.shape}, expected (B, T >= 2, 3)")
+    config = config or ReferenceFitConfig()
+    b, t, _ = poses.shape
+    dt = config.dt
+    s_pos = _smoother(t, 3, config.jerk_penalty, dt)
+    s_head = _smoother(t, 2, config.heading_penalty, dt)
+    xy = np.einsum("ts,bsk->btk", s_pos, poses[..., :2].astype(np.float64))
+    given = np.unwrap(poses[..., 2].astype(np.float64), axis=1)
+    vel = np.gradient(xy, dt, axis=1)  # (B, T, 2)
+    # moving forwards, the heading follows the smoothed path (a rear axle's heading is its direction
+    # of motion); slower than ``path_heading_speed`` it blends into the plan's own headings
+    forward = np.einsum("btk,btk->bt", vel, np.stack([np.cos(given), np.sin(given)], axis=-1))
+    w = np.clip((forward - config.path_heading_speed[0]) / np.ptp(config.path_heading_speed), 0.0, 1.0)
+    path_h = np.arctan2(vel[..., 1], vel[..., 0])
+    heading = (given + w * wrap_angle(path_h - given)) @ s_head.T
+    direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    speed = np.einsum("btk,btk->bt", vel, direction)
+    accel = np.gradient(speed, dt, axis=1)
+    # progress: trapezoid of the projected displacement (signed)
+    step = np.einsum("btk,btk->bt", np.diff(xy, axis=1), 0.5 * (direction[:, 1:] + direction[:, :-1]))
+    progress = np.concatenate([np.zeros((b, 1)), np.cumsum(step, axis=1)], axis=1)
+    curvature = _fit_curvature(heading, speed, config)
+    return ReferenceProfile(xy, heading, speed, accel, curvature, progress)
+
+
+def _fit_curvature(heading: np.ndarray, speed: np.ndarray, config: ReferenceFitConfig) -> np.ndarray:
+    """(B, T) curvature [1/m]: ``min |diag(v dt) k - dh|^2 + w |D k / dt|^2 + ridge |k|^2``."""
+    t = heading.shape[1]
+    dt = config.dt
+    dh = np.diff(heading, axis=1)  # (B, T - 1), heading change from row k to k + 1
+    v = 0.5 * (speed[:, 1:] + speed[:, :-1])  # (B, T - 1)
+    # the curvature of step k applies between rows k and k + 1; row T - 1 repeats the last step
+    a = v * dt  # (B, T - 1)
+    d = _difference(t - 1, 1)
+    reg = (config.curvature_rate_penalty / dt**2) * (d.T @ d) + config.curvature_ridge * np.eye(t - 1)
+    lhs = reg[None] + np.einsum("bi,ij->bij", a * a, np.eye(t - 1))
+    rhs = a * dh
+    kappa = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    return np.concatenate([kappa, kappa[:, -1:]], axis=1)
+
+
+__all__ = ["ReferenceFitConfig", "ReferenceProfile", "fit_reference"]
