@@ -155,3 +155,39 @@ def test_maps_of_single_logs_live_inside_their_shard(tmp_path):
     np.testing.assert_array_equal(got[2].map.centerline.values, src[2].map.centerline.values)
     assert ds.get("s1").map.map_id == "log1"
     assert ds.map("log0").num_lanes == src[0].map.num_lanes
+
+
+def _write(root, scenarios, splits, inline=False):
+    w = DatasetWriter(root, source="test", settings={"root": str(root)})
+    if not inline:
+        w.add_map(scenarios[0].map)
+    w.write_shard(scenarios, splits, unit="u0")
+    w.finish()
+
+
+def test_merge_is_the_union_and_refuses_duplicates(tmp_path):
+    import dataclasses
+
+    from int2planner.store.merge import merge_datasets
+
+    a = _scenarios(2)
+    b = [
+        dataclasses.replace(s, map=dataclasses.replace(s.map, map_id=f"log{k}"))
+        for k, s in enumerate(_scenarios(3, 10))
+    ]
+    _write(tmp_path / "a", a, ["train", "val"])
+    _write(tmp_path / "b", b, ["train", "train", "val"], inline=True)
+    m = merge_datasets([tmp_path / "a", tmp_path / "b"], tmp_path / "ab")
+    assert m["complete"] and m["scenarios"] == 5
+    assert m["splits"] == {"train": 3, "val": 2}
+    assert m["types"] == {"high_magnitude_speed": 5}
+    ds = Dataset(tmp_path / "ab")
+    got = {s.scenario_id: s for s in ds}
+    assert sorted(got) == ["s0", "s1", "s10", "s11", "s12"]
+    assert got["s11"].map.map_id == "log1"
+    np.testing.assert_allclose(got["s1"].agents.states, a[1].agents.states, atol=1e-4)
+    assert [s.scenario_id for s in ds.iter(split="val")] == ["s1", "s12"]
+    with pytest.raises(InputError, match="is in both"):
+        merge_datasets([tmp_path / "a", tmp_path / "a"], tmp_path / "aa")
+    with pytest.raises(InputError, match="at least 2"):
+        merge_datasets([tmp_path / "a"], tmp_path / "x")

@@ -111,6 +111,18 @@ def _format_info(info: dict) -> str:
 
 
 @cli.command()
+@click.argument("sources", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Dataset folder to write.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing dataset in --out.")
+def merge(sources: tuple[Path, ...], out: Path, overwrite: bool) -> None:
+    """Merge datasets of one kind into one (e.g. several networks for training)."""
+    from int2planner.store.merge import merge_datasets
+
+    m = merge_datasets(list(sources), out, overwrite=overwrite)
+    click.echo(f"merged {len(sources)} datasets: {m['scenarios']} scenarios {m['splits']} -> {out}")
+
+
+@cli.command()
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def info(path: Path, as_json: bool) -> None:

@@ -18,6 +18,12 @@ def rotate_to_frame(v: np.ndarray, heading: float) -> np.ndarray:
     return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
 
 
+def rotate_from_frame(v: np.ndarray, heading: float) -> np.ndarray:
+    """(..., 2) vectors in a frame of ``heading`` -> global (the inverse of :func:`rotate_to_frame`)."""
+    c, s = np.cos(heading), np.sin(heading)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
 def from_frame(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """(..., 2) points in the frame of ``pose`` (3,) -> global."""
     c, s = np.cos(pose[2]), np.sin(pose[2])

@@ -29,6 +29,10 @@ class ModelConfig:
     dropout: float = 0.0
     route_embedding: bool = True  # the Route Encoder and the planning cross-attention into R
     integrated_prediction: bool = True  # predict the other agents (else only the ego is decoded)
+    # trajectories as clamped cubic B-splines with this many control points per axis (smooth by
+    # construction, headings from their analytic velocity); 0: every point regressed on its own
+    # (the first bundled checkpoint). The presets use 16 (0.6 s resolution over 8 s).
+    trajectory_basis: int = 0
 
     def __post_init__(self) -> None:
         if self.d_model % self.num_heads:
@@ -38,6 +42,8 @@ class ModelConfig:
                 raise ValueError(f"{name}: {getattr(self, name)}, expected >= 1")
         if self.context_layers < 0 or self.route_layers < 0:
             raise ValueError("context_layers and route_layers must be >= 0")
+        if self.trajectory_basis != 0 and self.trajectory_basis < 5:
+            raise ValueError(f"trajectory_basis: {self.trajectory_basis}, expected 0 or >= 5")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout: {self.dropout}, expected in [0, 1)")
 
@@ -106,6 +112,7 @@ class Int2PlannerConfig:
 
 
 _PRESETS: dict[str, Callable[[], Int2PlannerConfig]] = {}
+PRESET_BASIS = 16  # B-spline control points per axis of every preset
 
 
 def register_preset(
@@ -136,7 +143,7 @@ def get_preset(name: str) -> Int2PlannerConfig:
 @register_preset("paper")
 def _paper() -> Int2PlannerConfig:
     """The paper's nuPlan setting: d = 128, K = 6, N_q = 64, d_r = 4 m, map range ~200 m."""
-    return Int2PlannerConfig(name="paper")
+    return Int2PlannerConfig(name="paper", model=ModelConfig(trajectory_basis=PRESET_BASIS))
 
 
 @register_preset("cpu")
@@ -156,7 +163,13 @@ def _cpu() -> Int2PlannerConfig:
             intention_range_m=100.0,
         ),
         model=ModelConfig(
-            d_model=64, num_heads=4, ffn_dim=128, context_layers=2, iterations=3, point_layers=2
+            d_model=64,
+            num_heads=4,
+            ffn_dim=128,
+            context_layers=2,
+            iterations=3,
+            point_layers=2,
+            trajectory_basis=PRESET_BASIS,
         ),
     )
 
@@ -179,6 +192,12 @@ def _tiny() -> Int2PlannerConfig:
             num_agent_modes=3,
         ),
         model=ModelConfig(
-            d_model=32, num_heads=2, ffn_dim=64, context_layers=1, iterations=2, point_layers=2
+            d_model=32,
+            num_heads=2,
+            ffn_dim=64,
+            context_layers=1,
+            iterations=2,
+            point_layers=2,
+            trajectory_basis=PRESET_BASIS,
         ),
     )

@@ -19,8 +19,10 @@ from torch import nn
 from int2planner.features.batch import FeatureBatch
 from int2planner.features.builder import EGO_ROW
 from int2planner.features.columns import AgentFeature, MapFeature, RouteFeature
+from int2planner.model.basis import bspline_basis
 from int2planner.model.config import Int2PlannerConfig
 from int2planner.model.layers import PointNetEncoder, QueryDecoderLayer, SelfAttentionBlock, mlp
+from int2planner.planners.base import DT_S
 
 MASKED_LOGIT = -1e9  # the confidence logit of a padded query
 POSITION_SCALE = 0.02  # metres -> network units (1 / 50 m)
@@ -50,13 +52,16 @@ class Int2PlannerOutput:
     - ``plans``: K x (B, Nq, Tf, 2) ego trajectories, one per ego intention query;
     - ``plan_logits``: K x (B, Nq) confidence logits (``MASKED_LOGIT`` on padded queries);
     - ``predictions``: K x (B, A - 1, M, Tf, 2) trajectories of agent rows 1.. (None without
-      integrated prediction); ``prediction_logits``: K x (B, A - 1, M).
+      integrated prediction); ``prediction_logits``: K x (B, A - 1, M);
+    - ``plan_velocities``: K x (B, Nq, Tf, 2) [m/s] the plans' analytic velocities (models with a
+      ``trajectory_basis``; None for free points).
     """
 
     plans: list[torch.Tensor]
     plan_logits: list[torch.Tensor]
     predictions: list[torch.Tensor] | None
     prediction_logits: list[torch.Tensor] | None
+    plan_velocities: list[torch.Tensor] | None = None
 
     @property
     def plan(self) -> torch.Tensor:
@@ -105,7 +110,13 @@ class Int2PlannerModel(nn.Module):
         self.pred_layers = nn.ModuleList(
             QueryDecoderLayer(d, mc.num_heads, mc.ffn_dim, mc.dropout) for _ in range(mc.iterations)
         )
-        out_dim = fc.future_steps * 2 + 1  # (x, y) per step + a confidence logit
+        # (x, y) per step, or per B-spline control point, + a confidence logit
+        self.num_coeffs = mc.trajectory_basis - 1 if mc.trajectory_basis else fc.future_steps
+        out_dim = self.num_coeffs * 2 + 1
+        if mc.trajectory_basis:
+            pos, vel = bspline_basis(fc.future_steps, mc.trajectory_basis, DT_S)
+            self.register_buffer("basis_pos", torch.as_tensor(pos, dtype=torch.float32), persistent=False)
+            self.register_buffer("basis_vel", torch.as_tensor(vel, dtype=torch.float32), persistent=False)
         if mc.integrated_prediction:
             self.agent_query_embed = nn.Parameter(torch.randn(fc.num_agent_modes, d) * 0.02)
             self.agent_token_proj = nn.Linear(d, d)
@@ -151,7 +162,6 @@ class Int2PlannerModel(nn.Module):
         if all_iterations is None:
             all_iterations = self.training
         B = batch.batch_size
-        Tf = self.num_future
         context, context_mask = self.encode_context(batch)
         ego_token = context[:, EGO_ROW]  # (B, d)
         if mc.route_embedding:
@@ -175,7 +185,7 @@ class Int2PlannerModel(nn.Module):
             cos, sin = torch.cos(pose[..., 2])[..., None, None], torch.sin(pose[..., 2])[..., None, None]
             pos_all = torch.cat([ego_pos, agent_pos.view(B, Ap * M, -1)], dim=1)  # (B, Nq + A'M, d)
 
-        plans, plan_logits, preds, pred_logits = [], [], [], []
+        plans, plan_logits, preds, pred_logits, plan_vel = [], [], [], [], []
         for k in range(mc.iterations):
             layer = self.pred_layers[k]
             # Prediction layer, self-attention within each agent's queries:
@@ -197,7 +207,7 @@ class Int2PlannerModel(nn.Module):
             if predict:
                 with torch.autocast(device_type=agent_q.device.type, enabled=False):  # metres in fp32
                     out = self.pred_heads[k](agent_q.float()).view(B, Ap, M, -1)
-                local = out[..., : 2 * Tf].view(B, Ap, M, Tf, 2) * TRAJECTORY_UNIT_M  # agent's own frame
+                local = self._trajectory(out[..., :-1].reshape(B, Ap, M, self.num_coeffs, 2))  # own frame
                 x = cos * local[..., 0] - sin * local[..., 1] + pose[..., 0, None, None]
                 y = sin * local[..., 0] + cos * local[..., 1] + pose[..., 1, None, None]
                 preds.append(torch.stack([x, y], dim=-1))  # (B, A', M, Tf, 2) ego frame
@@ -211,14 +221,24 @@ class Int2PlannerModel(nn.Module):
                 ego_feat = torch.cat([ego_feat, self.route_content_norm[k](r_k)], dim=-1)
             with torch.autocast(device_type=ego_feat.device.type, enabled=False):  # metres in fp32
                 out = self.plan_heads[k](ego_feat.float())  # (B, Nq, 2 Tf + 1)
-            plans.append(out[..., : 2 * Tf].view(B, nq, Tf, 2) * TRAJECTORY_UNIT_M)
+            coeffs = out[..., :-1].reshape(B, nq, self.num_coeffs, 2)
+            plans.append(self._trajectory(coeffs))
+            if mc.trajectory_basis:
+                plan_vel.append(torch.einsum("tc,...cd->...td", self.basis_vel, coeffs) * TRAJECTORY_UNIT_M)
             plan_logits.append(out[..., -1].masked_fill(~ego_mask, MASKED_LOGIT))
         return Int2PlannerOutput(
             plans=plans,
             plan_logits=plan_logits,
             predictions=preds if predict else None,
             prediction_logits=pred_logits if predict else None,
+            plan_velocities=plan_vel if mc.trajectory_basis else None,
         )
+
+    def _trajectory(self, coeffs: torch.Tensor) -> torch.Tensor:
+        """(..., Tf, 2) positions [m] from head outputs (..., Nc, 2): B-spline coefficients or points."""
+        if self.config.model.trajectory_basis:
+            return torch.einsum("tc,...cd->...td", self.basis_pos, coeffs) * TRAJECTORY_UNIT_M
+        return coeffs * TRAJECTORY_UNIT_M
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -16,7 +16,7 @@ import torch
 from int2planner.errors import InputError
 from int2planner.features.batch import collate
 from int2planner.features.builder import EGO_ROW, FeatureBuilder, PlannerFeatures
-from int2planner.geometry import from_frame, wrap_angle
+from int2planner.geometry import from_frame, rotate_from_frame, wrap_angle
 from int2planner.model.io import load_model
 from int2planner.planners.base import Planner, PlannerInitialization, PlannerInput, Predictions, Trajectory
 
@@ -34,6 +34,8 @@ class Int2PlannerOutputs:
     - ``ego_intention``: (Nq, 2) the intention points, ``ego_intention_valid``: (Nq,) bool;
     - ``predictions``: (A', M, Tf, 2) other agents' modes or None; ``prediction_scores``: (A', M);
       ``prediction_agents``: (A',) rows of the PlannerInput history they belong to;
+    - ``plan_velocities``: (Nq, Tf, 2) [m/s] the plans' analytic velocities (models with a
+      trajectory basis) or None;
     - ``features``: the model inputs (ego frame) they were computed from.
     """
 
@@ -46,20 +48,36 @@ class Int2PlannerOutputs:
     prediction_scores: np.ndarray | None
     prediction_agents: np.ndarray
     features: PlannerFeatures
+    plan_velocities: np.ndarray | None = None
 
 
 HEADING_BASELINE_M = 1.0
+HEADING_MIN_SPEED = 0.5  # [m/s] below this a plan's heading is held, not read from its velocity
 
 
-def plan_to_trajectory(plan_xy: np.ndarray, origin: np.ndarray) -> Trajectory:
+def plan_to_trajectory(
+    plan_xy: np.ndarray, origin: np.ndarray, velocity: np.ndarray | None = None
+) -> Trajectory:
     """A global plan (Tf, 2) from the present pose ``origin`` (3,) -> :class:`Trajectory`.
 
-    Headings follow the direction of motion over a baseline of ``HEADING_BASELINE_M`` of path
-    (the direction from the point that far back along the plan), and stay at the present heading
-    until the plan has moved that far from the present: regressed points jitter by centimetres,
-    which would make headings from 0.1 s steps random while the ego stands or creeps.
+    With the plan's analytic ``velocity`` (Tf, 2) [m/s] (a B-spline model) the headings are its
+    direction wherever the plan moves forwards faster than ``HEADING_MIN_SPEED``, else the
+    previous heading is held (from the present one). Without it (free-point models) headings
+    follow the direction of motion over a baseline of ``HEADING_BASELINE_M`` of path and stay at
+    the present heading until the plan has moved that far: regressed points jitter by
+    centimetres, which would make headings from 0.1 s steps random while the ego stands or creeps.
+    Either way the tracker fits the poses again (:mod:`int2planner.dynamics.reference`).
     """
     xy = plan_xy.astype(np.float64)
+    if velocity is not None:
+        heading = np.empty(len(xy))
+        prev = float(origin[2])
+        for k, (vx, vy) in enumerate(velocity.astype(np.float64)):
+            fwd = vx * np.cos(prev) + vy * np.sin(prev)
+            if np.hypot(vx, vy) >= HEADING_MIN_SPEED and fwd > 0:
+                prev = float(np.arctan2(vy, vx))
+            heading[k] = prev
+        return Trajectory(np.concatenate([xy, wrap_angle(heading)[:, None]], axis=1))
     pts = np.concatenate([origin[None, :2], xy])  # (Tf + 1, 2)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
     back = np.clip(np.searchsorted(s, s - HEADING_BASELINE_M, side="right") - 1, 0, None)
@@ -123,6 +141,9 @@ class Int2Planner(Planner):
             pred_scores = torch.softmax(out.prediction_logits[it][0], -1).cpu().numpy()
             real = agents >= 0
             preds, pred_scores, agents = preds[real], pred_scores[real], agents[real]
+        vel = None
+        if out.plan_velocities is not None:
+            vel = rotate_from_frame(out.plan_velocities[it][0].cpu().numpy().astype(np.float64), origin[2])
         result = Int2PlannerOutputs(
             plans=from_frame(plans.astype(np.float64), origin),
             plan_scores=scores,
@@ -133,6 +154,7 @@ class Int2Planner(Planner):
             prediction_scores=pred_scores,
             prediction_agents=agents,
             features=feats,
+            plan_velocities=vel,
         )
         self.last = result
         self._last_ids = planner_input.history.ids
@@ -151,4 +173,5 @@ class Int2Planner(Planner):
 
     def compute_trajectory(self, planner_input: PlannerInput) -> Trajectory:
         result = self.infer(planner_input)
-        return plan_to_trajectory(result.plans[result.best], result.features.origin)
+        vel = None if result.plan_velocities is None else result.plan_velocities[result.best]
+        return plan_to_trajectory(result.plans[result.best], result.features.origin, vel)

@@ -376,6 +376,47 @@ class DatasetWriter:
         self.split_counts.update(splits)
         self._write_manifest(complete=False)
 
+    def add_shard_file(
+        self, src: Path, scenarios: int, unit: str, inline_maps: dict[str, str], types: dict[str, int]
+    ) -> None:
+        """Take over a finished shard file of another dataset (hard link, else copy) as the next
+        shard; ``inline_maps`` maps ids of maps stored inside it to their prefix (``map0.``)."""
+        if unit in self.done_units:
+            raise ValueError(f"unit {unit!r} was already written")
+        rel = f"shards/shard_{len(self.shards):05d}.npz"
+        dst = self.out / rel
+        tmp = dst.with_name(dst.name + ".part")
+        tmp.unlink(missing_ok=True)
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+        with np.load(dst, allow_pickle=False) as z:
+            splits = [str(x) for x in z["split"]]
+        if len(splits) != scenarios:
+            raise InputError(f"{src}: {len(splits)} scenarios, its manifest says {scenarios}")
+        self.maps.update({mid: f"{rel}#{prefix}" for mid, prefix in inline_maps.items()})
+        self.shards.append(ShardRecord(rel, scenarios, unit))
+        self._num_scenarios += scenarios
+        self.counts.update(types)
+        self.split_counts.update(splits)
+        self._write_manifest(complete=False)
+
+    def add_map_file(self, map_id: str, files: list[Path]) -> None:
+        """Take over the stored files of map ``map_id`` (``<map_id>.npz`` and its companions)."""
+        for f in files:
+            dst = self.out / "maps" / f.name
+            if not dst.exists():
+                tmp = dst.with_name(dst.name + ".part")
+                tmp.unlink(missing_ok=True)
+                try:
+                    os.link(f, tmp)
+                except OSError:
+                    shutil.copyfile(f, tmp)
+                os.replace(tmp, dst)
+        self.maps[map_id] = f"maps/{map_id}.npz"
+
     def finish(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
         return self._write_manifest(complete=True, extra=extra)
 
