@@ -160,3 +160,52 @@ def test_save_load_and_the_planner_returns_the_best_plan_in_the_global_frame(tmp
     preds = planner.last_predictions()
     assert preds is not None and preds.trajectories.shape == res.predictions.shape
     assert set(preds.agent_ids.tolist()) == {"lead", "side", "walker", "barrier"}
+
+
+def test_bspline_plans_are_smooth_start_at_the_ego_and_carry_their_velocity():
+    assert TINY.model.trajectory_basis > 0
+    torch.manual_seed(0)
+    model = Int2PlannerModel(TINY).eval()
+    out = model(_batch(TINY))
+    plans, vel = out.plans[-1], out.plan_velocities[-1]
+    assert vel.shape == plans.shape
+    # finite differences of the positions agree with the analytic velocity (0.1 s steps)
+    fd = (plans[..., 2:, :] - plans[..., :-2, :]) / 0.2
+    mid = vel[..., 1:-1, :]
+    assert torch.allclose(fd, mid, atol=0.05 * float(mid.abs().max()) + 1e-3)
+
+
+def test_bspline_basis_represents_motion_from_the_origin_exactly():
+    from int2planner.model.basis import bspline_basis
+
+    pos, vel = bspline_basis(80, 16, 0.1)
+    t = np.arange(1, 81) * 0.1
+    x = 4.0 * t + 0.5 * 1.5 * t**2  # starts at 0: exact, and so is its velocity
+    c, *_ = np.linalg.lstsq(pos, x, rcond=None)
+    np.testing.assert_allclose(pos @ c, x, atol=1e-9)
+    np.testing.assert_allclose(vel @ c, 4.0 + 1.5 * t, atol=1e-8)
+    c1, *_ = np.linalg.lstsq(pos, 1.0 + x, rcond=None)  # a plan that does not start at the ego
+    assert np.abs(pos @ c1 - 1.0 - x).max() > 0.1
+
+
+def test_free_point_checkpoints_still_load():
+    cfg = replace(TINY, model=replace(TINY.model, trajectory_basis=0))
+    out = Int2PlannerModel(cfg).eval()(_batch(cfg))
+    assert out.plan_velocities is None
+    assert out.plans[-1].shape[-2] == cfg.features.future_steps
+
+
+def test_ego_state_dropout_hides_history_and_speed_only_where_asked():
+    from int2planner.features.augment import drop_ego_state
+
+    batch = _batch(TINY)
+    which = torch.tensor([True, False])
+    got = drop_ego_state(batch, which)
+    assert not got.agents_mask[0, 0, :-1].any() and got.agents_mask[0, 0, -1]
+    assert float(got.agents[0, 0, -1, AgentFeature.VX].abs()) == 0.0
+    assert float(got.agents[0, 0, -1, AgentFeature.VY].abs()) == 0.0
+    # pose and size of the present kept; other samples and other agents untouched
+    for col in (AgentFeature.X, AgentFeature.COS_HEADING, AgentFeature.LENGTH):
+        assert torch.equal(got.agents[0, 0, -1, col], batch.agents[0, 0, -1, col])
+    assert torch.equal(got.agents[1], batch.agents[1]) and torch.equal(got.agents[0, 1:], batch.agents[0, 1:])
+    assert batch.agents_mask[0, 0, :-1].any()  # the input is not modified

@@ -106,9 +106,14 @@ class InterruptSecond(LogReplayPlanner):
         super().initialize(initialization)
 
 
-def _run(ds, out, planner="log_replay", mode="nonreactive", extra=()):
+def _run(ds, out, planner="log_replay", mode="nonreactive", extra=(), code=0):
     args = ["simulate", "--data", str(ds), "--planner", planner, "--mode", mode, "--out", str(out), "--quiet"]
-    assert main([*args, *extra]) == 0
+    if code == 0:
+        assert main([*args, *extra]) == 0
+    else:  # a run in which every scenario failed exits 1, its results written
+        with pytest.raises(SystemExit) as e:
+            main([*args, *extra])
+        assert e.value.code == code
     return json.loads(out.read_text())
 
 
@@ -148,7 +153,8 @@ def test_reactive_mode_runs(cl_ds, tmp_path):
     ids=["raises", "nan", "empty", "too-slow"],
 )
 def test_failing_planner_is_recorded(cl_ds, tmp_path, planner, reason):
-    r = _run(cl_ds, tmp_path / "f.json", planner=planner, extra=["--limit", "1", "--step-budget-s", "0.05"])
+    extra = ["--limit", "1", "--step-budget-s", "0.05"]
+    r = _run(cl_ds, tmp_path / "f.json", planner=planner, extra=extra, code=1)
     assert r["scenarios"] == 1 and r["score"] == 0.0 and r["per_scenario"] == []
     (f,) = r["failed"]
     assert f["error"].startswith("planner:") and reason in f["error"], f
@@ -281,3 +287,31 @@ def test_simulate_bad_input_exits_2(cl_ds, tmp_path):
     assert (
         main(["simulate", "--data", str(cl_ds), "--planner", "nope", "--out", str(tmp_path / "x.json")]) == 2
     )
+
+
+@pytest.mark.parametrize(
+    ("settings", "restart", "message"),
+    [({"horizon_s": 8}, False, "15 s"), ({}, False, "no SUMO state"), ({}, True, "no SUMO network")],
+    ids=["8s-windows", "no-state", "no-network"],
+)
+def test_a_dataset_that_cannot_be_simulated_exits_2_before_starting(
+    tmp_path, capsys, settings, restart, message
+):
+    import dataclasses
+
+    from int2planner.scenario.containers import SimRestart
+    from int2planner.store import DatasetWriter
+    from scenes import scenario, straight
+
+    sc = scenario(straight(5, 0, 8))
+    if restart:
+        sc = dataclasses.replace(sc, restart=SimRestart(1.0, b"state"))
+    w = DatasetWriter(tmp_path / "ds", source="sumo", settings=settings)
+    w.add_map(sc.map)
+    w.write_shard([sc], ["val"], unit="u0")
+    w.finish()
+    args = ["simulate", "--data", str(tmp_path / "ds"), "--planner", "idm", "--out", str(tmp_path / "r.json")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "r.json").exists()

@@ -172,6 +172,13 @@ def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
     default=None,
     help="Cosine length (default --max-steps), to train in stages.",
 )
+@click.option(
+    "--ego-dropout",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="PlanTF's state dropout: probability of hiding the ego's history and speed in a sample.",
+)
 @click.option("--num-workers", type=int, default=1, show_default=True, help="Data loader processes.")
 @click.option("--val-every", type=int, default=500, show_default=True, help="Validate every N steps.")
 @click.option("--val-batches", type=int, default=20, show_default=True, help="Batches per validation.")
@@ -208,6 +215,7 @@ def train(
     lr_schedule: str,
     warmup_steps: int,
     schedule_steps: int | None,
+    ego_dropout: float,
     num_workers: int,
     val_every: int,
     val_batches: int,
@@ -238,6 +246,7 @@ def train(
         lr_schedule=lr_schedule,
         warmup_steps=warmup_steps,
         schedule_steps=schedule_steps,
+        ego_dropout=ego_dropout,
         num_workers=num_workers,
         val_every_n_steps=val_every,
         val_batches=val_batches,
@@ -372,6 +381,10 @@ def simulate(
         f"{planner_name} ({mode}): score {result['score']:.4f} over {result['scenarios']} scenarios, "
         f"{len(result['failed'])} failed, {result['steps_per_s']} steps/s -> {out}"
     )
+    if result["scenarios"] and len(result["failed"]) == result["scenarios"]:
+        first = result["failed"][0]
+        click.echo(f"error: every scenario failed (first: {first}); see {out}", err=True)
+        raise SystemExit(1)
 
 
 @cli.command()

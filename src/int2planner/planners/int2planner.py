@@ -7,6 +7,7 @@ inspection (all modes, their confidences, the intention points, the predictions)
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,11 +15,21 @@ import numpy as np
 import torch
 
 from int2planner.errors import InputError
+from int2planner.features.augment import drop_ego_state
 from int2planner.features.batch import collate
 from int2planner.features.builder import EGO_ROW, FeatureBuilder, PlannerFeatures
 from int2planner.geometry import from_frame, rotate_from_frame, wrap_angle
 from int2planner.model.io import load_model
-from int2planner.planners.base import Planner, PlannerInitialization, PlannerInput, Predictions, Trajectory
+from int2planner.planners.base import (
+    HISTORY_STEPS,
+    Planner,
+    PlannerInitialization,
+    PlannerInput,
+    Predictions,
+    Trajectory,
+)
+from int2planner.scenario.containers import AgentTracks, TrafficLights
+from int2planner.scenario.types import AgentState, AgentType
 
 # The checkpoint shipped with the package (how it was trained: weights/README.md). Planner name
 # ``int2planner`` loads it unless ``--checkpoint`` is given.
@@ -88,16 +99,66 @@ def plan_to_trajectory(
     return Trajectory(np.concatenate([xy, wrap_angle(heading[1:])[:, None]], axis=1))
 
 
+EGO_STATES = ("full", "dropped")
+PLANNER_SETTINGS = "planner.json"  # inference settings that travel with a run folder's weights
+
+
+def _planner_settings(checkpoint: Path) -> dict:
+    """``planner.json`` of a run folder (e.g. ``{"ego_state": "dropped"}``), {} if absent."""
+    f = (checkpoint if checkpoint.is_dir() else checkpoint.parent) / PLANNER_SETTINGS
+    if not f.is_file():
+        return {}
+    try:
+        d = json.loads(f.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"{f}: unreadable planner settings ({e})") from None
+    if not isinstance(d, dict) or set(d) - {"ego_state"}:
+        raise InputError(f"{f}: expected an object with the key ego_state")
+    return d
+
+
+def _warm_up_input(init: PlannerInitialization) -> PlannerInput:
+    """A one-agent :class:`PlannerInput`: the ego standing at the start of its route."""
+    m = init.map
+    pts = m.centerline[int(init.route.primary[0])][:, :2]
+    d = pts[-1] - pts[0] if len(pts) > 1 else np.array([1.0, 0.0])
+    states = np.zeros((1, HISTORY_STEPS, len(AgentState)))
+    states[0, :, AgentState.X : AgentState.Y + 1] = pts[0]
+    states[0, :, AgentState.HEADING] = np.arctan2(d[1], d[0])
+    history = AgentTracks(
+        ids=np.array(["ego"]),
+        types=np.array([AgentType.CAR], np.int8),
+        length=np.array([4.5], np.float32),
+        width=np.array([1.9], np.float32),
+        states=states,
+        valid=np.ones((1, HISTORY_STEPS), bool),
+    )
+    lights = TrafficLights(np.zeros(0, np.int32), np.zeros((0, 1), np.int8))
+    return PlannerInput(history=history, ego_index=0, traffic_lights=lights)
+
+
 class Int2Planner(Planner):
     """Int2Planner from a run folder (``model.safetensors``, ``config.json``, ``intentions.npz``)."""
 
     name = "int2planner"
     needs_route = True
 
-    def __init__(self, checkpoint: Path | str, device: str = "cpu", output_iteration: int | None = None):
+    def __init__(
+        self,
+        checkpoint: Path | str,
+        device: str = "cpu",
+        output_iteration: int | None = None,
+        ego_state: str | None = None,
+    ):
         """``output_iteration``: plan and predict with decoder iteration k (1-based) instead of the
-        last one, K (the paper's "output of the k-th layer" ablation)."""
+        last one, K (the paper's "output of the k-th layer" ablation). ``ego_state``: ``full`` or
+        ``dropped`` (the ego's history and speed hidden, as in training with ``--ego-dropout``);
+        default: the run folder's ``planner.json`` if it has one, else ``full``."""
         loaded = load_model(checkpoint, map_location=device)
+        settings = _planner_settings(Path(checkpoint))
+        self.ego_state = ego_state or str(settings.get("ego_state", "full"))
+        if self.ego_state not in EGO_STATES:
+            raise InputError(f"ego_state {self.ego_state!r}: expected one of {', '.join(EGO_STATES)}")
         self.model = loaded.model.to(device).eval()
         self.config = loaded.config
         self.output_iteration: int | None = None
@@ -117,7 +178,11 @@ class Int2Planner(Planner):
         self.output_iteration = k
 
     def initialize(self, initialization: PlannerInitialization) -> None:
+        """Keeps the map and route and does the one-off work here, not in the first planning
+        step: the map's segmentation (cached per map) and a warm-up call of the model (torch's
+        first call allocates and picks kernels; 2 s on a busy 2-core machine)."""
         self._init = initialization
+        self.infer(_warm_up_input(initialization))
         self.last = None
 
     @torch.inference_mode()
@@ -127,6 +192,8 @@ class Int2Planner(Planner):
             raise RuntimeError("Int2Planner.compute_trajectory called before initialize")
         feats = self.builder.build(self._init, planner_input)
         batch = collate([feats]).to(self.device)
+        if self.ego_state == "dropped":
+            batch = drop_ego_state(batch, torch.ones(1, dtype=torch.bool, device=self.device))
         k = self.output_iteration
         out = self.model(batch, all_iterations=k is not None)
         it = -1 if k is None else k - 1

@@ -211,6 +211,27 @@ def _atomic_write_json(path: Path, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def check_simulable(ds: Any, ids: list[str]) -> None:
+    """Raise :class:`InputError` (before any episode starts) if ``ds`` cannot be simulated closed
+    loop: no scenarios, 8 s windows, no SUMO restart state, or no stored SUMO network."""
+    if not ids:
+        raise InputError(f"--data {ds.root}: no scenarios to simulate")
+    horizon = ds.manifest.get("settings", {}).get("horizon_s")
+    if horizon is not None and float(horizon) < 15:
+        raise InputError(
+            f"--data {ds.root}: {horizon} s scenarios; closed loop needs 15 s ones "
+            "(int2planner generate --horizon-s 15)"
+        )
+    first = ds.get(ids[0])
+    if first.restart is None:
+        raise InputError(
+            f"--data {ds.root}: scenario {ids[0]} has no SUMO state to restart from "
+            "(closed loop runs on SUMO datasets made with --horizon-s 15)"
+        )
+    if not ds.map_file(first.map.map_id, ".net.xml.gz").is_file():
+        raise InputError(f"--data {ds.root}: no SUMO network stored for map {first.map.map_id}")
+
+
 def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) -> dict[str, Any]:
     """Simulate every scenario (resuming from ``out``'s sidecar), write and return the JSON."""
     from int2planner.store import Dataset
@@ -222,6 +243,7 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
     unknown = sorted(set(ids) - set(all_ids))
     if unknown:
         raise InputError(f"--split: {len(unknown)} scenario id(s) not in {config.data}, e.g. {unknown[0]}")
+    check_simulable(ds, ids)
     out.parent.mkdir(parents=True, exist_ok=True)
     side = sidecar_path(out)
     header = config.header()

@@ -8,6 +8,7 @@ import lightning.pytorch as pl
 import torch
 from torchmetrics import MeanMetric
 
+from int2planner.features.augment import ego_state_dropout
 from int2planner.features.batch import FeatureBatch
 from int2planner.model.config import Int2PlannerConfig
 from int2planner.model.loss import int2planner_loss
@@ -29,6 +30,7 @@ class Int2PlannerModule(pl.LightningModule):
         lr_schedule: str = "constant",
         total_steps: int = 1,
         warmup_steps: int = 0,
+        ego_dropout: float = 0.0,
     ):
         super().__init__()
         if lr_schedule not in LR_SCHEDULES:
@@ -42,6 +44,7 @@ class Int2PlannerModule(pl.LightningModule):
                 "lr_schedule": lr_schedule,
                 "total_steps": int(total_steps),
                 "warmup_steps": int(warmup_steps),
+                "ego_dropout": float(ego_dropout),
             }
         )
         self.config = Int2PlannerConfig.from_dict(config)
@@ -59,6 +62,10 @@ class Int2PlannerModule(pl.LightningModule):
         )
 
     def training_step(self, batch: FeatureBatch, batch_idx: int) -> torch.Tensor:
+        p = float(self.hparams.get("ego_dropout", 0.0))
+        if p > 0:  # the same draw for the same step, so a resumed run repeats it exactly
+            gen = torch.Generator().manual_seed(1_000_003 * int(self.global_step) + 17)
+            batch = ego_state_dropout(batch, p, gen)
         terms = int2planner_loss(self.model(batch, all_iterations=True), batch, self.config.loss)
         b = batch.batch_size
         self.log("train/loss", terms["loss"], prog_bar=True, batch_size=b)

@@ -47,6 +47,7 @@ class TrainConfig:
     weight_decay: float = 0.01
     lr_schedule: str = "constant"  # or "cosine": warm-up, then cosine decay to 1% at max_steps
     warmup_steps: int = 0
+    ego_dropout: float = 0.0  # PlanTF's state dropout: hide the ego's history and speed with this p
     schedule_steps: int | None = None  # cosine length; None: max_steps (set it to extend a run in stages)
     num_workers: int = 1
     val_every_n_steps: int = 500
@@ -90,6 +91,8 @@ class TrainConfig:
             raise InputError(
                 f"--ego-intention {self.ego_intention}: expected one of {', '.join(valid_intentions)}"
             )
+        if not 0.0 <= self.ego_dropout < 1.0:
+            raise InputError(f"--ego-dropout {self.ego_dropout}: expected a probability in [0, 1)")
         if self.iterations is not None and self.iterations < 1:
             raise InputError(f"--iterations {self.iterations}: expected >= 1")
 
@@ -163,8 +166,8 @@ def _checkpoint_step(path: Path, optimizer: dict[str, Any]) -> int:
             f"{path}: unreadable checkpoint ({type(e).__name__}); delete it to resume from the "
             "step*.ckpt beside it, or use a new --out"
         ) from None
-    saved = {"lr_schedule": "constant", **ckpt.get("hyper_parameters", {})}
-    keys = ["lr", "weight_decay", "lr_schedule"]
+    saved = {"lr_schedule": "constant", "ego_dropout": 0.0, **ckpt.get("hyper_parameters", {})}
+    keys = ["lr", "weight_decay", "lr_schedule", "ego_dropout"]
     if optimizer["lr_schedule"] != "constant":
         keys += ["total_steps", "warmup_steps"]
     flag = {"total_steps": "--max-steps/--schedule-steps"}
@@ -207,6 +210,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         "lr_schedule": cfg.lr_schedule,
         "total_steps": int(cfg.schedule_steps or cfg.max_steps),
         "warmup_steps": int(cfg.warmup_steps),
+        "ego_dropout": float(cfg.ego_dropout),
     }
     resume_step = _checkpoint_step(last, optimizer) if last.is_file() else 0
     train_stream = ScenarioStream(
