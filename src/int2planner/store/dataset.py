@@ -64,6 +64,17 @@ def _atomic_write_bytes(path: Path, write: Any) -> None:
         raise
 
 
+def _link_or_copy(src: Path, dst: Path) -> None:
+    """``dst`` becomes a hard link to ``src`` (a copy across file systems), atomically."""
+    tmp = dst.with_name(dst.name + ".part")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(src, tmp)
+    except OSError:
+        shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
+
+
 def _write_npz(f: Any, arrays: dict[str, np.ndarray]) -> None:
     """An ``.npz`` (zip of ``.npy``, deflated) with fixed entry dates, so that the same arrays
     always give the same bytes (``np.savez`` stamps the current time into the zip)."""
@@ -385,13 +396,7 @@ class DatasetWriter:
             raise ValueError(f"unit {unit!r} was already written")
         rel = f"shards/shard_{len(self.shards):05d}.npz"
         dst = self.out / rel
-        tmp = dst.with_name(dst.name + ".part")
-        tmp.unlink(missing_ok=True)
-        try:
-            os.link(src, tmp)
-        except OSError:
-            shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
+        _link_or_copy(src, dst)
         with np.load(dst, allow_pickle=False) as z:
             splits = [str(x) for x in z["split"]]
         if len(splits) != scenarios:
@@ -408,13 +413,7 @@ class DatasetWriter:
         for f in files:
             dst = self.out / "maps" / f.name
             if not dst.exists():
-                tmp = dst.with_name(dst.name + ".part")
-                tmp.unlink(missing_ok=True)
-                try:
-                    os.link(f, tmp)
-                except OSError:
-                    shutil.copyfile(f, tmp)
-                os.replace(tmp, dst)
+                _link_or_copy(f, dst)
         self.maps[map_id] = f"maps/{map_id}.npz"
 
     def finish(self, extra: dict[str, Any] | None = None) -> dict[str, Any]:
