@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from int2planner.errors import InputError
+from int2planner.geometry import box_corners, boxes_overlap
 from int2planner.metrics.evaluate import evaluate_planner
 from int2planner.planners.base import (
     PlannerInitialization,
@@ -15,7 +16,7 @@ from int2planner.planners.base import (
 )
 from int2planner.planners.common import Path, idm_rollout
 from int2planner.planners.idm import IDMPlanner
-from int2planner.planners.pdm_closed import PDMClosedPlanner, boxes_overlap
+from int2planner.planners.pdm_closed import PDMClosedPlanner
 from int2planner.planners.registry import PLANNERS, make_planner
 from int2planner.planners.simple import ConstantVelocityPlanner, LogReplayPlanner
 from int2planner.scenario.types import AgentState, AgentType, TrafficLightState
@@ -114,7 +115,9 @@ def test_boxes_overlap_known_cases():
         ([0.0, 2.5, np.pi / 2, 2.0, 1.0], True),
         ([3.3, 3.3, np.pi / 4, 2.0, 1.0], False),
     ]
-    got = boxes_overlap(a[None], np.array([c for c, _ in cases]))
+    b = np.array([c for c, _ in cases])
+    corners = box_corners(b[:, :2], b[:, 2], 2 * b[:, 3], 2 * b[:, 4])
+    got = boxes_overlap(box_corners(a[:2], a[2], 2 * a[3], 2 * a[4])[None], corners)
     assert got.tolist() == [want for _, want in cases]
 
 
@@ -134,8 +137,8 @@ def test_pdm_stops_behind_a_stopped_vehicle_without_collision():
     sc = scenario(straight(0.0, 0.0, 8.0), others=[_stopped(50.0)])
     pdm = PDMClosedPlanner()
     traj = _plan(pdm, sc)
-    lead = np.array([50.0, 0.0, 0.0, CAR_L / 2, 0.95])
-    ego = np.concatenate([traj.poses, np.tile([EGO_L / 2, 0.95], (80, 1))], axis=1)
+    lead = box_corners(np.array([50.0, 0.0]), np.array(0.0), CAR_L, 1.9)
+    ego = box_corners(traj.xy, traj.heading, EGO_L, 1.9)
     assert not boxes_overlap(ego, lead[None]).any()
     assert traj.xy[-1, 0] < 50.0 - CAR_L / 2 - EGO_L / 2
     assert np.linalg.norm(traj.xy[-1] - traj.xy[-2]) < 0.05

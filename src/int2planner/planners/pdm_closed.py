@@ -26,6 +26,7 @@ from scipy.signal import savgol_filter
 
 from int2planner.dynamics import EgoStateIndex as E
 from int2planner.dynamics import LQRTracker, VehicleParams, state_from_kinematics, track
+from int2planner.geometry import box_corners, boxes_overlap
 from int2planner.metrics.closed_loop.comfort import ComfortBounds  # nuPlan's bounds, one definition
 from int2planner.planners.base import DT_S, Planner, PlannerInitialization, PlannerInput, Trajectory
 from int2planner.planners.common import (
@@ -85,36 +86,9 @@ class ProposalScores:
     first_at_fault_s: np.ndarray  # time of the first at-fault collision [s], inf if none
 
 
-def box_corners(
-    x: np.ndarray, y: np.ndarray, h: np.ndarray, half_l: np.ndarray, half_w: np.ndarray
-) -> np.ndarray:
-    """(..., 4, 2) corners of oriented boxes (all inputs broadcast)."""
-    c, s = np.cos(h), np.sin(h)
-    lx = np.array([1.0, 1.0, -1.0, -1.0])
-    ly = np.array([1.0, -1.0, -1.0, 1.0])
-    dx = half_l[..., None] * lx
-    dy = half_w[..., None] * ly
-    return np.stack(
-        [
-            x[..., None] + c[..., None] * dx - s[..., None] * dy,
-            y[..., None] + s[..., None] * dx + c[..., None] * dy,
-        ],
-        -1,
-    )
-
-
-def boxes_overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Separating-axis test of oriented boxes ``a`` and ``b`` (..., 5): x, y, heading, half length,
-    half width [m, rad], broadcast against each other. Returns (...) bool."""
-    d = b[..., :2] - a[..., :2]
-    out = np.ones(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), bool)
-    for axis_h in (a[..., 2], a[..., 2] + np.pi / 2, b[..., 2], b[..., 2] + np.pi / 2):
-        ux, uy = np.cos(axis_h), np.sin(axis_h)
-        dist = np.abs(d[..., 0] * ux + d[..., 1] * uy)
-        ra = a[..., 3] * np.abs(np.cos(a[..., 2] - axis_h)) + a[..., 4] * np.abs(np.sin(a[..., 2] - axis_h))
-        rb = b[..., 3] * np.abs(np.cos(b[..., 2] - axis_h)) + b[..., 4] * np.abs(np.sin(b[..., 2] - axis_h))
-        out &= dist <= ra + rb
-    return out
+def _corners(boxes: np.ndarray) -> np.ndarray:
+    """(..., 4, 2) corners of boxes (..., 5): x, y, heading, half length, half width [m, rad]."""
+    return box_corners(boxes[..., :2], boxes[..., 2], 2.0 * boxes[..., 3], 2.0 * boxes[..., 4])
 
 
 class PDMClosedPlanner(Planner):
@@ -299,7 +273,8 @@ class PDMClosedPlanner(Planner):
         ttc_ok = np.ones(p, bool)
         n = ag["boxes"].shape[0]
         if n:
-            hit = boxes_overlap(ego_box[:, :, None], ag["boxes"].transpose(1, 0, 2)[None])  # (P, T + 1, N)
+            agent_c = _corners(ag["boxes"].transpose(1, 0, 2))[None]  # (1, T + 1, N, 4, 2)
+            hit = boxes_overlap(_corners(ego_box)[:, :, None], agent_c)  # (P, T + 1, N)
             already = hit[:, 0]  # overlapping now: not this proposal's fault
             hit = hit[:, 1:] & ~already[:, None]
             # at fault: ego moving and (agent stopped, front collision, or lateral while not in one lane)
@@ -330,7 +305,9 @@ class PDMClosedPlanner(Planner):
                 ab = ag["boxes"][:, 1:].copy()
                 ab[..., 0] += ag["vel"][:, None, 0] * dt_probe
                 ab[..., 1] += ag["vel"][:, None, 1] * dt_probe
-                probe = boxes_overlap(fwd[:, :, None], ab.transpose(1, 0, 2)[None])  # (P, T, N)
+                probe = boxes_overlap(
+                    _corners(fwd)[:, :, None], _corners(ab.transpose(1, 0, 2))[None]
+                )  # (P, T, N)
                 ttc_hit = probe & ~hit & ~already[:, None] & (x_rel > 0) & ego_moving
                 ttc_ok &= ~ttc_hit.any(axis=(1, 2))
         multiplier *= self._drivable(ego_box)
@@ -357,7 +334,7 @@ class PDMClosedPlanner(Planner):
         """(P,) 1 where every checked corner is within ``drivable_tolerance_m`` of a drivable lane."""
         cfg = self.config
         boxes = ego_box[:, :: cfg.drivable_every_steps]
-        corners = box_corners(boxes[..., 0], boxes[..., 1], boxes[..., 2], boxes[..., 3], boxes[..., 4])
+        corners = _corners(boxes)
         pts = corners.reshape(-1, 2)
         centre = ego_box[0, 0, :2]
         reach = float(np.max(np.linalg.norm(pts - centre, axis=1))) + 10.0

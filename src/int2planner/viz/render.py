@@ -13,6 +13,7 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from int2planner.geometry import box_corners
 from int2planner.scenario.containers import Scenario
 from int2planner.scenario.lanegraph import route_polyline
 from int2planner.scenario.types import AgentType, AreaKind, LaneKind, TrafficLightState
@@ -32,14 +33,6 @@ LIGHT_COLORS = {
     TrafficLightState.YELLOW: "#ffbf00",
     TrafficLightState.RED: "#d62728",
 }
-
-
-def box_corners(xy: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray) -> np.ndarray:
-    """(N, 4, 2) corners of oriented boxes (front-left, front-right, rear-right, rear-left)."""
-    c, s = np.cos(heading), np.sin(heading)
-    fwd = np.stack([c, s], -1) * (length / 2)[:, None]
-    left = np.stack([-s, c], -1) * (width / 2)[:, None]
-    return np.stack([xy + fwd + left, xy + fwd - left, xy - fwd - left, xy - fwd + left], axis=1)
 
 
 def render_scenario(scenario: Scenario, out: Path, radius_m: float = 70.0, dpi: int = 110) -> None:
