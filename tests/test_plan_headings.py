@@ -39,3 +39,20 @@ def test_the_bundled_checkpoint_loads_by_default_and_plans():
     # on an empty straight road at 8 m/s the plan goes forward along the lane
     assert traj.xy[-1, 0] > s.ego_states[s.current_index, 0] + 20
     assert abs(traj.xy[-1, 1]) < 3.0
+
+
+def test_headings_from_the_models_velocity_follow_an_arc_exactly_and_hold_when_stopped():
+    a = np.linspace(0, np.pi / 2, 81)[1:]
+    xy = np.stack([20 * np.sin(a), 20 * (1 - np.cos(a))], 1)
+    speed = 20 * (np.pi / 2) / 8.0  # [m/s] along the arc
+    vel = speed * np.stack([np.cos(a), np.sin(a)], 1)
+    t = plan_to_trajectory(xy, np.array([0.0, 0.0, 0.0]), vel)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (t.heading - a))), 0.0, atol=1e-9)
+    # stopped (|v| < 0.5 m/s, noisy direction) or moving backwards: the present heading is held
+    rng = np.random.default_rng(1)
+    slow = rng.normal(0.0, 0.1, (80, 2))
+    t = plan_to_trajectory(np.zeros((80, 2)), np.array([0.0, 0.0, 0.7]), slow)
+    np.testing.assert_allclose(t.heading, 0.7)
+    back = np.tile([-2.0, 0.0], (80, 1))
+    t = plan_to_trajectory(np.zeros((80, 2)), np.array([0.0, 0.0, 0.0]), back)
+    np.testing.assert_allclose(t.heading, 0.0)
