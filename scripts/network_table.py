@@ -5,6 +5,9 @@ them) and prints, per data set, every planner's NR and R score, the share of sce
 leave the drivable area, making-progress and progress (non-reactive), and failures.
 
     python scripts/network_table.py runs/cl cl_grid_s9 cl_random_s201 cl_spider_s202 cl_krems_s203
+    python scripts/network_table.py runs/cl --open-loop grid_s7 real_av2 real_nuscenes
+
+``--open-loop``: the ``evaluate`` JSON files ``DIR/eval_<data>_<planner>[_<variant>].json``.
 """
 
 from __future__ import annotations
@@ -50,8 +53,34 @@ def table(root: Path, data: str) -> list[str]:
     return [*rows, ""]
 
 
+def open_loop(root: Path, data: str) -> list[str]:
+    rows = [
+        f"**{data}**",
+        "",
+        "| planner | scenarios | plan ADE [m] | plan FDE [m] | miss rate | OLS "
+        "| pred minADE6 / minFDE6 [m] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for f in sorted(root.glob(f"eval_{data}_*.json")):
+        r = json.loads(f.read_text())
+        m = r.get("metrics", r)
+        pred = "-"
+        if m.get("pred_minade6") is not None:
+            pred = f"{m['pred_minade6']:.3f} / {m['pred_minfde6']:.3f}"
+        name = f.stem[len(f"eval_{data}_") :]
+        rows.append(
+            f"| {name} | {r.get('scenarios', '-')} | {_f(m.get('plan_ade'))} | {_f(m.get('plan_fde'))} "
+            f"| {_f(m.get('miss_rate'))} | {_f(m.get('ols'))} | {pred} |"
+        )
+    return [*rows, ""]
+
+
 def main() -> None:
     root = Path(sys.argv[1])
+    if len(sys.argv) > 2 and sys.argv[2] == "--open-loop":
+        for data in sys.argv[3:]:
+            print("\n".join(open_loop(root, data)))
+        return
     for data in sys.argv[2:]:
         print("\n".join(table(root, data)))
 

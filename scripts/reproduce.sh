@@ -1,44 +1,108 @@
 #!/usr/bin/env bash
-# The exact commands behind the bundled checkpoint, the result tables in docs/results.md and the
-# ablation tables in docs/ablation.md.
-# Run from the repository root with the venv active (`. .venv/bin/activate`). On the 2-core
-# development machine: data ~5 min, training ~55 min, evaluation ~2 min, simulation ~30 min,
-# ablation ~2 h.
+# The exact commands behind the bundled checkpoint (int2planner-cpu-mixed), docs/closed_loop.md,
+# docs/results.md and docs/ablation.md.
+# Run from the repository root with the venv active (`. .venv/bin/activate`), with OSM_DIR set to a
+# folder holding the OpenStreetMap extracts monaco.osm.gz, bautzen.osm.gz and krems.osm.gz
+# (OpenStreetMap data, ODbL; the ones used here are GraphHopper's routing-test extracts).
+# On the 2-core development machine: data ~25 min, training ~40 min, closed loop ~2 h.
 # Every step resumes where it stopped if interrupted (rerun the script).
 set -euo pipefail
 RUNS=${RUNS:-runs}
-STEPS=${STEPS:-4000}  # the bundled model: 4000 steps (about 55 min here, sharing the CPU)
+OSM_DIR=${OSM_DIR:?set OSM_DIR to the folder with the OpenStreetMap extracts}
+complete() { [ -f "$RUNS/data/$1/manifest.json" ] && grep -q '"complete": true' "$RUNS/data/$1/manifest.json"; }
+gen() { # name network seed scenarios horizon
+  complete "$1" || int2planner generate --out "$RUNS/data/$1" --network "$2" --seed "$3" --scenarios "$4" \
+    --horizon-s "$5" --quiet
+}
 
-# 1. training data: 20,000 eight-second windows from 40 SUMO runs on 5x5-grid variants (seed 1)
-[ -f "$RUNS/data/grid_s1_20k/manifest.json" ] && grep -q '"complete": true' "$RUNS/data/grid_s1_20k/manifest.json" ||
-  int2planner generate --out "$RUNS/data/grid_s1_20k" --network grid --seed 1 --scenarios 20000 --workers 2 --quiet
-
-# 2. the bundled model: preset cpu, AdamW lr 3e-4 (weight decay 0.01), batch 32, bf16-mixed
-int2planner train --data "$RUNS/data/grid_s1_20k" --out "$RUNS/cpu_grid_s1_20k" --preset cpu \
-  --max-steps "$STEPS" --batch-size 32 --lr 3e-4 --num-workers 1 --val-every 500 --val-batches 13 \
-  --checkpoint-every 250 --precision bf16-mixed --quiet
-
-# 3. held-out data from seeds the model never saw: open loop (seed 7) and closed loop (seed 9)
-for spec in "grid_s7_eval 7 1000 8" "grid_s9_cl15 9 60 15"; do
-  set -- $spec
-  [ -f "$RUNS/data/$1/manifest.json" ] && grep -q '"complete": true' "$RUNS/data/$1/manifest.json" ||
-    int2planner generate --out "$RUNS/data/$1" --network grid --seed "$2" --scenarios "$3" --horizon-s "$4" --quiet
+# 0. SUMO networks from the OpenStreetMap extracts (netconvert ships with eclipse-sumo)
+mkdir -p "$RUNS/osm"
+for n in monaco bautzen krems; do
+  [ -f "$RUNS/osm/$n.net.xml" ] || netconvert --osm-files "$OSM_DIR/$n.osm.gz" --geometry.remove --ramps.guess \
+    --tls.guess-signals --tls.join --tls.default-type actuated --remove-edges.isolated \
+    --keep-edges.components 1 --keep-edges.by-vclass passenger --sidewalks.guess --crossings.guess \
+    -o "$RUNS/osm/$n.net.xml"
 done
 
-# 4. open-loop evaluation and closed-loop simulation of every planner
-mkdir -p "$RUNS/results"
-for p in log_replay constant_velocity idm pdm_closed int2planner; do
-  ckpt=(); [ "$p" = int2planner ] && ckpt=(--checkpoint "$RUNS/cpu_grid_s1_20k")
-  int2planner evaluate --data "$RUNS/data/grid_s7_eval" --planner "$p" "${ckpt[@]}" \
-    --out "$RUNS/results/eval_$p.json" --quiet
-  for mode in nonreactive reactive; do
-    int2planner simulate --data "$RUNS/data/grid_s9_cl15" --planner "$p" "${ckpt[@]}" --mode "$mode" \
-      --out "$RUNS/results/sim_${p}_${mode}.json" --quiet
+# 1. training data across map types (8 s windows), merged into one dataset
+gen random_s101_5k random 101 5000 8
+gen spider_s102_5k spider 102 5000 8
+gen grid_s103_5k grid 103 5000 8
+gen monaco_s104_2k "$RUNS/osm/monaco.net.xml" 104 2000 8
+gen bautzen_s106_1k "$RUNS/osm/bautzen.net.xml" 106 1000 8
+complete mixed_18k || int2planner merge "$RUNS"/data/{grid_s103_5k,random_s101_5k,spider_s102_5k,monaco_s104_2k,bautzen_s106_1k} \
+  --out "$RUNS/data/mixed_18k" --overwrite
+
+# 2. the bundled model: preset cpu (B-spline heads), ego-state dropout 0.5, fp32, 3000 steps
+int2planner train --data "$RUNS/data/mixed_18k" --out "$RUNS/cpu_mixed_dropout" --preset cpu \
+  --max-steps 3000 --batch-size 32 --lr 3e-4 --lr-schedule cosine --warmup-steps 150 --ego-dropout 0.5 \
+  --num-workers 1 --val-every 500 --val-batches 10 --checkpoint-every 250 --precision 32-true --quiet
+mkdir -p "$RUNS/cpu_mixed_dropout_dropped"
+for f in model.safetensors config.json intentions.npz; do
+  ln -sf "../cpu_mixed_dropout/$f" "$RUNS/cpu_mixed_dropout_dropped/$f"
+done
+echo '{"ego_state": "dropped"}' > "$RUNS/cpu_mixed_dropout_dropped/planner.json"
+
+# 3. held-out data: open loop (grid seed 7), closed loop (15 s) on grid seed 9, random seed 201,
+#    spider seed 202 and Krems (an OpenStreetMap network no model trained on)
+gen grid_s7_eval grid 7 1000 8
+gen cl_grid_s9 grid 9 60 15
+gen cl_random_s201 random 201 40 15
+gen cl_spider_s202 spider 202 40 15
+gen cl_krems_s203 "$RUNS/osm/krems.net.xml" 203 40 15
+
+# 4. docs/closed_loop.md: plan execution and the speed-copying diagnosis, on the checkpoint of
+#    main before this work (int2planner-cpu-grid, restored from git)
+mkdir -p "$RUNS/cpu_grid_main"
+for f in model.safetensors config.json intentions.npz; do
+  git show "3b98210:src/int2planner/planners/weights/int2planner-cpu-grid/$f" > "$RUNS/cpu_grid_main/$f"
+done
+python scripts/tracker_jitter.py --old 3b98210 --seeds 5
+python scripts/diagnose_closed_loop.py --data "$RUNS/data/cl_grid_s9" --checkpoint "$RUNS/cpu_grid_main" \
+  --limit 8 --out "$RUNS/cl/diag_bundled.json"
+int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner --checkpoint "$RUNS/cpu_grid_main" \
+  --mode nonreactive --out "$RUNS/cl/cl_grid_s9_int2planner-main_nonreactive.json" --quiet
+
+# 5. closed loop on every test set (docs/results.md), then the table
+mkdir -p "$RUNS/cl"
+for d in cl_grid_s9 cl_random_s201 cl_spider_s202 cl_krems_s203; do
+  for p in int2planner pdm_closed idm; do
+    for m in nonreactive reactive; do
+      ck=(); [ "$p" = int2planner ] && ck=(--checkpoint "$RUNS/cpu_mixed_dropout_dropped")
+      out="$RUNS/cl/${d}_${p}_${m}.json"
+      [ -f "$out" ] || int2planner simulate --data "$RUNS/data/$d" --planner "$p" "${ck[@]}" --mode "$m" \
+        --out "$out" --workers 2 --quiet
+    done
   done
 done
+int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner --checkpoint "$RUNS/cpu_mixed_dropout" \
+  --mode nonreactive --out "$RUNS/cl/cl_grid_s9_i2p_nonreactive.json" --workers 2 --quiet  # full ego state
+python scripts/network_table.py "$RUNS/cl" cl_grid_s9 cl_random_s201 cl_spider_s202 cl_krems_s203
 
-# 5. the ablation study of docs/ablation.md: each variant 1,500 steps of preset cpu, two at a time,
-#    evaluated on the seed-7 data (about 25 min per pair of variants here)
-python scripts/ablation.py --data "$RUNS/data/grid_s1_20k" --eval-data "$RUNS/data/grid_s7_eval" \
-  --out "$RUNS/ablation" --preset cpu --max-steps 1500 --workers 2 \
-  --variants "route_all,cluster,route_primary,route_all / no prediction,route_all / K=1,route_all / K=2,route_all / K=6,route_all / seed 1,route_all / no RE,cluster / no RE"
+# 6. open loop on the grid seed-7 windows and, with REAL_DIR set (a folder with av2/ and
+#    scenarionet/: the Argoverse 2 and nuScenes samples of the av2-api and ScenarioNet test data),
+#    on real logs
+sets=(grid_s7_eval)
+if [ -n "${REAL_DIR:-}" ]; then
+  int2planner convert av2 "$REAL_DIR/av2" --out "$RUNS/data/real_av2" --overwrite
+  int2planner convert scenarionet "$REAL_DIR/scenarionet" --out "$RUNS/data/real_nuscenes" --overwrite
+  sets+=(real_av2 real_nuscenes)
+fi
+for d in "${sets[@]}"; do
+  for p in constant_velocity idm pdm_closed int2planner; do
+    int2planner evaluate --data "$RUNS/data/$d" --planner "$p" --out "$RUNS/cl/eval_${d%_eval}_$p.json" --quiet
+  done
+  for v in full:cpu_mixed_dropout main:cpu_grid_main; do  # the same weights with the full ego state; main's
+    int2planner evaluate --data "$RUNS/data/$d" --planner int2planner --checkpoint "$RUNS/${v#*:}" \
+      --out "$RUNS/cl/eval_${d%_eval}_int2planner_${v%%:*}.json" --quiet
+  done
+done
+python scripts/network_table.py "$RUNS/cl" --open-loop grid_s7 real_av2 real_nuscenes
+
+# 7. the (open-loop) ablation study of docs/ablation.md, on the grid data of the previous
+#    checkpoint: int2planner generate --out $RUNS/data/grid_s1_20k --network grid --seed 1 --scenarios 20000
+if complete grid_s1_20k; then
+  python scripts/ablation.py --data "$RUNS/data/grid_s1_20k" --eval-data "$RUNS/data/grid_s7_eval" \
+    --out "$RUNS/ablation" --preset cpu --max-steps 1500 --workers 2 \
+    --variants "route_all,cluster,route_primary,route_all / no prediction,route_all / K=1,route_all / K=2,route_all / K=6,route_all / seed 1,route_all / no RE,cluster / no RE"
+fi

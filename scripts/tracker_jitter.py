@@ -7,6 +7,10 @@ jitter-free plan and the largest speed error [m/s] over 4 s, for the current tra
 with ``--old REV``, for the tracker of that git revision (``simulation/controller.py``).
 
     python scripts/tracker_jitter.py [--old 3b98210] [--seeds 5]
+    python scripts/tracker_jitter.py --expert-fit DATA ID [ID ...]
+
+``--expert-fit``: how far the fit moves the expert's own plans (the logged future from every
+second step of the scenario), the largest distance [m] of a fitted position from the logged one.
 """
 
 from __future__ import annotations
@@ -66,11 +70,32 @@ def replanned(track, v: float, s_lon: float, s_lat: float, s_head: float, seed: 
     return err, dv
 
 
+def expert_fit(data: Path, ids: list[str]) -> None:
+    from int2planner.dynamics import fit_reference
+    from int2planner.scenario.types import AgentState as S
+    from int2planner.store import Dataset
+
+    ds = Dataset(data)
+    for sid in ids:
+        sc = ds.get(sid)
+        e, c = sc.agents.states[sc.ego_index], sc.current_index
+        worst = 0.0
+        for k in range(c, e.shape[0] - 20, 10):
+            plan = e[k + 1 : k + 81][:, [S.X, S.Y, S.HEADING]]
+            fit = fit_reference(plan[None])
+            worst = max(worst, float(np.linalg.norm(fit.xy[0] - plan[:, :2], axis=1).max()))
+        print(f"{sid}: fitted expert plans within {worst:.3f} m of the logged positions")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--old", default=None, help="git revision of the tracker to compare with")
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--expert-fit", nargs="+", default=None, metavar="DATA ID", help="dataset, then ids")
     args = ap.parse_args()
+    if args.expert_fit:
+        expert_fit(Path(args.expert_fit[0]), args.expert_fit[1:])
+        return
     trackers = {"now": track_now}
     if args.old:
         trackers[f"at {args.old}"] = _old_track(args.old)
