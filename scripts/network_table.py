@@ -16,7 +16,12 @@ import json
 import sys
 from pathlib import Path
 
-PLANNERS = ["log_replay", "idm", "pdm_closed", "int2planner"]
+FIRST = ["log_replay", "idm", "pdm_closed", "int2planner"]  # then any other label found
+
+
+def _planners(root: Path, data: str) -> list[str]:
+    found = {f.stem[len(data) + 1 :].rsplit("_", 1)[0] for f in root.glob(f"{data}_*_*reactive.json")}
+    return [p for p in FIRST if p in found] + sorted(found - set(FIRST))
 
 
 def _load(root: Path, data: str, planner: str, mode: str) -> dict | None:
@@ -36,7 +41,7 @@ def table(root: Path, data: str) -> list[str]:
         "| at-fault coll. free (NR) | failed NR / R | scenarios |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for p in PLANNERS:
+    for p in _planners(root, data):
         nr, r = _load(root, data, p, "nonreactive"), _load(root, data, p, "reactive")
         if nr is None and r is None:
             continue

@@ -33,7 +33,7 @@ from int2planner.scenario.types import AgentState, AgentType
 
 # The checkpoint shipped with the package (how it was trained: weights/README.md). Planner name
 # ``int2planner`` loads it unless ``--checkpoint`` is given.
-DEFAULT_CHECKPOINT = Path(__file__).parent / "weights" / "int2planner-cpu-mixed"
+DEFAULT_CHECKPOINT = Path(__file__).parent / "weights" / "int2planner-cpu-grid"
 
 
 @dataclass(frozen=True)
