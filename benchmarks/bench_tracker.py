@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from int2planner.dynamics import track
+from int2planner.dynamics import LQRTracker, track
 
 
 def _median_s(fn, repeats: int) -> float:
@@ -50,8 +50,9 @@ def main() -> None:
     state = np.array([[0.0, 0.0, 0.0, 10.0, 0.0]])
     plans = np.repeat(plan, 15, 0)
     states = np.repeat(state, 15, 0)
-    step = _median_s(lambda: track(state, plan, 1), args.repeats)
-    rollout = _median_s(lambda: track(states, plans, 80), max(5, args.repeats // 20))
+    tracker = LQRTracker()  # one per episode / planner, as simulation and PDM-Closed keep it
+    step = _median_s(lambda: track(state, plan, 1, tracker=tracker), args.repeats)
+    rollout = _median_s(lambda: track(states, plans, 80, tracker=tracker), max(5, args.repeats // 20))
     rate = _matmul_rate()
     n = 89
     flops_fit = n**3 / 3 + 2 * 2 * n * n + n * n  # curvature solve + position smoother + heading smoother
