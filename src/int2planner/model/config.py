@@ -31,7 +31,7 @@ class ModelConfig:
     integrated_prediction: bool = True  # predict the other agents (else only the ego is decoded)
     # trajectories as clamped cubic B-splines with this many control points per axis (smooth by
     # construction, headings from their analytic velocity); 0: every point regressed on its own
-    # (the first bundled checkpoint). The presets use 16 (0.6 s resolution over 8 s).
+    # (the bundled checkpoint). The presets use 16 (0.6 s resolution over 8 s).
     trajectory_basis: int = 0
 
     def __post_init__(self) -> None:
