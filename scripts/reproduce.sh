@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# The exact commands behind the bundled checkpoint (int2planner-cpu-mixed), docs/closed_loop.md,
-# docs/results.md and docs/ablation.md.
+# The exact commands behind docs/closed_loop.md, docs/results.md and docs/ablation.md, and the
+# cross-map model of docs/closed_loop.md (the bundled checkpoint, int2planner-cpu-grid, was trained
+# with the commands in its README: src/int2planner/planners/weights/int2planner-cpu-grid/).
 # Run from the repository root with the venv active (`. .venv/bin/activate`), with OSM_DIR set to a
 # folder holding the OpenStreetMap extracts monaco.osm.gz, bautzen.osm.gz and krems.osm.gz
 # (OpenStreetMap data, ODbL; the ones used here are GraphHopper's routing-test extracts).
-# On the 2-core development machine: data ~25 min, training ~40 min, closed loop ~2 h.
+# On the 2-core development machine: data ~25 min, training ~40 min, closed loop ~2.5 h.
 # Every step resumes where it stopped if interrupted (rerun the script).
 set -euo pipefail
 RUNS=${RUNS:-runs}
@@ -33,7 +34,7 @@ gen bautzen_s106_1k "$RUNS/osm/bautzen.net.xml" 106 1000 8
 complete mixed_18k || int2planner merge "$RUNS"/data/{grid_s103_5k,random_s101_5k,spider_s102_5k,monaco_s104_2k,bautzen_s106_1k} \
   --out "$RUNS/data/mixed_18k" --overwrite
 
-# 2. the bundled model: preset cpu (B-spline heads), ego-state dropout 0.5, fp32, 3000 steps
+# 2. the cross-map model: preset cpu (B-spline heads), ego-state dropout 0.5, fp32, 3000 steps
 int2planner train --data "$RUNS/data/mixed_18k" --out "$RUNS/cpu_mixed_dropout" --preset cpu \
   --max-steps 3000 --batch-size 32 --lr 3e-4 --lr-schedule cosine --warmup-steps 150 --ego-dropout 0.5 \
   --num-workers 1 --val-every 500 --val-batches 10 --checkpoint-every 250 --precision 32-true --quiet
@@ -60,23 +61,28 @@ done
 python scripts/tracker_jitter.py --old 3b98210 --seeds 5
 python scripts/diagnose_closed_loop.py --data "$RUNS/data/cl_grid_s9" --checkpoint "$RUNS/cpu_grid_main" \
   --limit 8 --out "$RUNS/cl/diag_bundled.json"
-int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner --checkpoint "$RUNS/cpu_grid_main" \
-  --mode nonreactive --out "$RUNS/cl/cl_grid_s9_int2planner-main_nonreactive.json" --quiet
+# (the bundled checkpoint is this same checkpoint of main: step 5 runs it closed loop)
 
-# 5. closed loop on every test set (docs/results.md), then the table
+# 5. closed loop on every test set (docs/results.md), then the tables. Labels: int2planner = the
+#    bundled checkpoint; int2planner-mixed = the cross-map dropout model (ego state dropped);
+#    int2planner-mixed-full = the same weights with the full ego state. Grid: all 60 scenarios;
+#    the other sets: their first 20 (what the session had time for), non-reactive.
 mkdir -p "$RUNS/cl"
-for d in cl_grid_s9 cl_random_s201 cl_spider_s202 cl_krems_s203; do
-  for p in int2planner pdm_closed idm; do
-    for m in nonreactive reactive; do
-      ck=(); [ "$p" = int2planner ] && ck=(--checkpoint "$RUNS/cpu_mixed_dropout_dropped")
-      out="$RUNS/cl/${d}_${p}_${m}.json"
-      [ -f "$out" ] || int2planner simulate --data "$RUNS/data/$d" --planner "$p" "${ck[@]}" --mode "$m" \
-        --out "$out" --workers 2 --quiet
-    done
-  done
+sim() { # data label mode limit [checkpoint]
+  local out="$RUNS/cl/$1_$2_$3.json" p=int2planner ck=() lim=()
+  [ -f "$out" ] && return 0
+  case "$2" in int2planner*) [ -n "${5:-}" ] && ck=(--checkpoint "$5") ;; *) p=$2 ;; esac
+  [ "$4" != all ] && lim=(--limit "$4")
+  int2planner simulate --data "$RUNS/data/$1" --planner "$p" "${ck[@]}" --mode "$3" "${lim[@]}" --out "$out" --workers 2 --quiet
+}
+for p in idm pdm_closed int2planner; do for m in nonreactive reactive; do sim cl_grid_s9 $p $m all; done; done
+sim cl_grid_s9 int2planner-mixed nonreactive all "$RUNS/cpu_mixed_dropout_dropped"
+sim cl_grid_s9 int2planner-mixed reactive all "$RUNS/cpu_mixed_dropout_dropped"
+sim cl_grid_s9 int2planner-mixed-full nonreactive all "$RUNS/cpu_mixed_dropout"
+sim cl_random_s201 int2planner-mixed nonreactive 20 "$RUNS/cpu_mixed_dropout_dropped"
+for d in cl_random_s201 cl_spider_s202 cl_krems_s203; do
+  for p in idm pdm_closed int2planner; do sim $d $p nonreactive 20; done
 done
-int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner --checkpoint "$RUNS/cpu_mixed_dropout" \
-  --mode nonreactive --out "$RUNS/cl/cl_grid_s9_i2p_nonreactive.json" --workers 2 --quiet  # full ego state
 python scripts/network_table.py "$RUNS/cl" cl_grid_s9 cl_random_s201 cl_spider_s202 cl_krems_s203
 
 # 6. open loop on the grid seed-7 windows and, with REAL_DIR set (a folder with av2/ and
@@ -92,9 +98,9 @@ for d in "${sets[@]}"; do
   for p in constant_velocity idm pdm_closed int2planner; do
     int2planner evaluate --data "$RUNS/data/$d" --planner "$p" --out "$RUNS/cl/eval_${d%_eval}_$p.json" --quiet
   done
-  for v in full:cpu_mixed_dropout main:cpu_grid_main; do  # the same weights with the full ego state; main's
+  for v in mixed:cpu_mixed_dropout_dropped mixed-full:cpu_mixed_dropout; do
     int2planner evaluate --data "$RUNS/data/$d" --planner int2planner --checkpoint "$RUNS/${v#*:}" \
-      --out "$RUNS/cl/eval_${d%_eval}_int2planner_${v%%:*}.json" --quiet
+      --out "$RUNS/cl/eval_${d%_eval}_int2planner-${v%%:*}.json" --quiet
   done
 done
 python scripts/network_table.py "$RUNS/cl" --open-loop grid_s7 real_av2 real_nuscenes
