@@ -209,3 +209,32 @@ def test_ego_state_dropout_hides_history_and_speed_only_where_asked():
         assert torch.equal(got.agents[0, 0, -1, col], batch.agents[0, 0, -1, col])
     assert torch.equal(got.agents[1], batch.agents[1]) and torch.equal(got.agents[0, 1:], batch.agents[0, 1:])
     assert batch.agents_mask[0, 0, :-1].any()  # the input is not modified
+
+
+def test_planner_json_hides_the_ego_state_from_the_model(tmp_path):
+    from int2planner.errors import InputError
+    from int2planner.features.augment import drop_ego_state
+
+    torch.manual_seed(0)
+    model = Int2PlannerModel(TINY).eval()
+    pts = IntentionPoints.default(TINY.features.num_agent_modes, TINY.features.num_ego_intentions)
+    save_model(tmp_path, model, TINY, pts)
+    (tmp_path / "planner.json").write_text('{"ego_state": "dropped"}')
+    sc = make_scenario()
+    planner = Int2Planner(tmp_path)
+    assert planner.ego_state == "dropped"
+    planner.initialize(planner_initialization_from_scenario(sc))
+    traj = planner.compute_trajectory(planner_input_from_scenario(sc))
+    feats = FeatureBuilder(TINY.features, pts).build_from_scenario(sc)
+    batch = collate([feats])
+    with torch.no_grad():
+        dropped = model(drop_ego_state(batch, torch.ones(1, dtype=torch.bool)))
+        full = model(batch)
+    best = int(dropped.plan_logits[-1][0].argmax())
+    expect = from_frame(dropped.plans[-1][0, best].numpy().astype(np.float64), feats.origin)
+    np.testing.assert_allclose(traj.xy, expect, atol=1e-4)
+    assert not torch.allclose(dropped.plans[-1], full.plans[-1])  # the hidden state mattered
+    assert Int2Planner(tmp_path, ego_state="full").ego_state == "full"  # the argument wins
+    (tmp_path / "planner.json").write_text('{"ego": 1}')
+    with pytest.raises(InputError, match="planner.json"):
+        Int2Planner(tmp_path)
