@@ -76,10 +76,6 @@ class ReferenceProfile:
     curvature: np.ndarray
     progress: np.ndarray
 
-    @property
-    def num_steps(self) -> int:
-        return int(self.heading.shape[1])
-
     def window(self, start: int, length: int) -> ReferenceProfile:
         """Rows [start, start + length) with progress re-based at ``start``."""
         sl = slice(start, start + length)
