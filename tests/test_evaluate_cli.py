@@ -22,6 +22,8 @@ KEYS = {
     "miss_rate",
     "ols",
     "by_type",
+    "scored",
+    "failed",
 }
 
 
@@ -139,12 +141,192 @@ def test_evaluate_generated_grid_dataset(tmp_path):
         out = tmp_path / f"{name}.json"
         assert main(["evaluate", "--data", str(data), "--planner", name, "--out", str(out), "--quiet"]) == 0
         results[name] = r = json.loads(out.read_text())
-        assert set(r) == KEYS and r["scenarios"] == 20
+        assert set(r) == KEYS and r["scenarios"] == 20 and r["failed"] == []
         for t, v in r["by_type"].items():
-            assert set(v) == KEYS - {"planner", "by_type"}, t
+            assert set(v) == KEYS - {"planner", "by_type", "failed"}, t
             assert 0.0 <= v["ols"] <= 1.0
     assert results["log_replay"]["ols"] == pytest.approx(1.0) and results["log_replay"]["plan_ade"] == 0.0
     for name in ("constant_velocity", "idm", "pdm_closed"):
         assert results[name]["plan_ade"] > 0.0 and 0.0 < results[name]["ols"] < 1.0
     # on routes with turns and lights, route-following beats straight extrapolation
     assert results["pdm_closed"]["plan_ade"] < results["constant_velocity"]["plan_ade"]
+
+
+# -- a user's planner through --planner package.module:Class ----------------------------------------
+
+SHORT_PLANNER = """
+import numpy as np
+
+from int2planner.planners.base import Planner, Trajectory
+
+
+class ShortConstantVelocity(Planner):
+    \"\"\"The short-plan exploit: constant velocity cut to STEPS steps.\"\"\"
+
+    name = "short_cv"
+    STEPS = 30
+
+    def initialize(self, initialization):
+        pass
+
+    def compute_trajectory(self, planner_input):
+        st = planner_input.history.states[planner_input.ego_index, planner_input.present]
+        t = (np.arange(self.STEPS) + 1) * 0.1
+        poses = np.stack([st[0] + st[3] * t, st[1] + st[4] * t, np.full(self.STEPS, st[2])], -1)
+        return Trajectory(poses)
+
+
+class OneStep(ShortConstantVelocity):
+    STEPS = 1
+
+
+class FullConstantVelocity(ShortConstantVelocity):
+    STEPS = 80
+
+
+class NotAPlanner:
+    pass
+"""
+
+
+def _user_module(tmp_path):
+    (tmp_path / "my_planners.py").write_text(SHORT_PLANNER)
+    return tmp_path
+
+
+def _run_cli(cwd, *args):
+    import subprocess
+    import sys
+
+    code = "import sys; from int2planner.cli import main; sys.exit(main(sys.argv[1:]))"
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], cwd=cwd, capture_output=True, text=True, timeout=120
+    )
+
+
+def test_user_planner_from_the_current_directory(tmp_path):
+    """`--planner my_planners:Class` imports the module next to where the command runs (a console
+    script has no current directory on sys.path) and scores it like a built-in planner."""
+    data = _write(tmp_path / "ds", [_hand(k) for k in range(3)])
+    cwd = _user_module(tmp_path)
+    out = tmp_path / "full.json"
+    r = _run_cli(
+        cwd,
+        "evaluate",
+        "--data",
+        str(data),
+        "--planner",
+        "my_planners:FullConstantVelocity",
+        "--out",
+        str(out),
+        "--quiet",
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["planner"] == "my_planners:FullConstantVelocity"
+    assert res["failed"] == [] and res["scored"] == 3
+    assert res["plan_ade"] == pytest.approx(0.0, abs=1e-6)  # the hand scenes drive at constant velocity
+
+
+@pytest.mark.parametrize("cls", ["ShortConstantVelocity", "OneStep"])
+def test_short_plan_exploit_scores_zero_and_fails(tmp_path, cls):
+    """A plan shorter than the evaluated horizon is never compared over its own length: each
+    scenario is listed as failed (with its types) and counts 0 in OLS and as a miss."""
+    data = _write(tmp_path / "ds", [_hand(k) for k in range(3)])
+    cwd = _user_module(tmp_path)
+    out = tmp_path / "short.json"
+    r = _run_cli(
+        cwd, "evaluate", "--data", str(data), "--planner", f"my_planners:{cls}", "--out", str(out), "--quiet"
+    )
+    assert r.returncode == 1, r.stdout + r.stderr  # nothing scored
+    assert "3 failed" in r.stdout and "evaluated horizon is 80 steps" in r.stdout
+    res = json.loads(out.read_text())
+    assert res["ols"] == 0.0 and res["miss_rate"] == 1.0 and res["scored"] == 0
+    assert res["plan_ade"] is None and res["plan_fde"] is None
+    assert [f["id"] for f in res["failed"]] == ["s0", "s1", "s2"]
+    assert all(f["types"] == ["high_magnitude_speed"] for f in res["failed"])
+    assert res["by_type"]["high_magnitude_speed"] == {
+        "scenarios": 3,
+        "scored": 0,
+        "plan_ade": None,
+        "plan_fde": None,
+        "pred_minade6": None,
+        "pred_minfde6": None,
+        "miss_rate": 1.0,
+        "ols": 0.0,
+    }
+
+
+def test_failed_scenarios_count_zero_in_the_mean(tmp_path, monkeypatch):
+    """One failed scenario of three: OLS is the mean with a 0 for it, ADE the mean over the two
+    scored ones."""
+    from int2planner.metrics.evaluate import evaluate_planner
+    from int2planner.planners.simple import ConstantVelocityPlanner
+
+    class FailsOnS1(ConstantVelocityPlanner):
+        def compute_trajectory(self, planner_input):
+            if planner_input.history.ids[planner_input.ego_index] == "ego" and self._k == 1:
+                self._k += 1
+                raise RuntimeError("boom")
+            self._k += 1
+            return super().compute_trajectory(planner_input)
+
+    p = FailsOnS1()
+    p._k = 0
+    scen = [_hand(k) for k in range(3)]
+    r = evaluate_planner(scen, p, "fails", progress=False)
+    good = evaluate_planner([scen[0], scen[2]], ConstantVelocityPlanner(), "cv", progress=False)
+    assert r["failed"] == [
+        {"id": "s1", "types": ["high_magnitude_speed"], "error": "planner raised RuntimeError: boom"}
+    ]
+    assert r["scored"] == 2 and r["scenarios"] == 3
+    assert r["ols"] == pytest.approx(good["ols"] * 2 / 3)
+    assert r["plan_ade"] == pytest.approx(good["plan_ade"])
+    assert r["miss_rate"] == pytest.approx((good["miss_rate"] * 2 + 1) / 3)
+
+
+@pytest.mark.parametrize(
+    ("target", "message"),
+    [
+        ("my_planners:NotAPlanner", "made a NotAPlanner, not an int2planner.planners.base.Planner"),
+        ("my_planners:Missing", "my_planners has no attribute Missing"),
+        ("no_such_module_xyz:Planner", "cannot import no_such_module_xyz"),
+        ("my_planners:", "expected package.module:Class"),
+    ],
+)
+def test_bad_user_planner_exits_2(tmp_path, target, message):
+    data = _write(tmp_path / "ds", [_hand(0)])
+    cwd = _user_module(tmp_path)
+    r = _run_cli(cwd, "evaluate", "--data", str(data), "--planner", target, "--out", str(tmp_path / "x.json"))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
+
+
+def test_readme_user_planner_example(tmp_path):
+    """The README's complete example planner is examples/route_cruise.py, and the README's command
+    runs it through `evaluate`."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text()
+    example = (root / "examples" / "route_cruise.py").read_text()
+    section = readme.split("### Your own planner", 1)[1]
+    block = section.split("```python\n", 1)[1].split("```", 1)[0]
+    assert block == example
+    data = _write(tmp_path / "ds", [_hand(k) for k in range(3)])
+    out = tmp_path / "rc.json"
+    r = _run_cli(
+        root / "examples",
+        "evaluate",
+        "--data",
+        str(data),
+        "--planner",
+        "route_cruise:RouteCruise",
+        "--out",
+        str(out),
+        "--quiet",
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["scored"] == 3 and res["plan_ade"] < 0.5  # the hand scenes drive along their lane

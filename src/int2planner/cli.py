@@ -281,7 +281,12 @@ def fit_intentions_cmd(data: Path, out: Path, preset: str, max_scenarios: int) -
 
 @cli.command()
 @click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
-@click.option("--planner", "planner_name", required=True, help="Planner name (e.g. idm, pdm_closed).")
+@click.option(
+    "--planner",
+    "planner_name",
+    required=True,
+    help="Planner name (e.g. idm, pdm_closed) or package.module:Class.",
+)
 @click.option("--checkpoint", type=click.Path(path_type=Path), default=None, help="Learned planner weights.")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
 @click.option("--split", default="all", show_default=True, help="Split to evaluate (all = every split).")
@@ -320,15 +325,29 @@ def evaluate(
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
     fmt = {k: ("null" if result[k] is None else f"{result[k]:.4f}") for k in ("plan_ade", "plan_fde", "ols")}
+    failed = result["failed"]
     click.echo(
         f"{planner_name}: {result['scenarios']} scenarios, plan ADE {fmt['plan_ade']} m, "
-        f"FDE {fmt['plan_fde']} m, OLS {fmt['ols']} -> {out}"
+        f"FDE {fmt['plan_fde']} m, OLS {fmt['ols']}"
+        + (
+            f", {len(failed)} failed (scored 0; first: {failed[0]['id']}: {failed[0]['error']})"
+            if failed
+            else ""
+        )
+        + f" -> {out}"
     )
+    if failed and len(failed) == result["scenarios"]:
+        raise SystemExit(1)  # nothing was scored: the planner, not the data, is broken
 
 
 @cli.command()
 @click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset (15 s scenarios).")
-@click.option("--planner", "planner_name", required=True, help="Planner name (e.g. idm, pdm_closed).")
+@click.option(
+    "--planner",
+    "planner_name",
+    required=True,
+    help="Planner name (e.g. idm, pdm_closed) or package.module:Class.",
+)
 @click.option("--checkpoint", default=None, help="Learned planner weights.")
 @click.option("--mode", type=click.Choice(["nonreactive", "reactive"]), default="nonreactive")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
@@ -354,15 +373,13 @@ def simulate(
     quiet: bool,
 ) -> None:
     """Closed-loop simulation in SUMO, scored with nuPlan's closed-loop metrics (resumable)."""
+    from int2planner.planners.registry import make_planner
     from int2planner.simulation.episode import EpisodeConfig
     from int2planner.simulation.runner import PlannerSpec, SimulateConfig, mode_of, run_simulation
     from int2planner.simulation.splits import read_split
     from int2planner.store import Dataset
 
-    if ":" not in planner_name:
-        from int2planner.planners.registry import make_planner
-
-        make_planner(planner_name, checkpoint)  # bad names and checkpoints fail here, with exit 2
+    make_planner(planner_name, checkpoint)  # bad names, user classes and checkpoints fail here, exit 2
     if max_steps < 1 or step_budget_s <= 0:
         raise InputError(f"--max-steps {max_steps} / --step-budget-s {step_budget_s}: must be positive")
     ids = read_split(split_file) if split_file is not None else None
