@@ -12,7 +12,12 @@ from int2planner.metrics.closed_loop.collisions import (
     find_collisions,
     no_ego_at_fault_collisions,
 )
-from int2planner.metrics.closed_loop.comfort import ego_is_comfortable
+from int2planner.metrics.closed_loop.comfort import (
+    AccelIndex,
+    comfort_checks,
+    comfort_signals,
+    ego_is_comfortable,
+)
 from int2planner.metrics.closed_loop.drivable_area import (
     drivable_area_compliance,
     max_corner_distance_outside,
@@ -217,3 +222,143 @@ def test_combined_score():
     assert combine({**metrics, "no_ego_at_fault_collisions": 0.5}) == pytest.approx(0.5)
     s = score_episode(episode(drive(5, 0, 8.0)).log)
     assert s.score == pytest.approx(1.0) and set(s.metrics) == set(metrics)
+
+
+# -- nuPlan's comfort method: state accelerations, nuPlan's filters, open intervals ----------------
+
+
+def circle(speed: float, radius: float, frames: int = F) -> np.ndarray:
+    """(frames, S) states on a left-turning circle at constant speed [m/s] and radius [m]."""
+    t = np.arange(frames) * 0.1
+    w = speed / radius
+    h = w * t
+    st = np.zeros((frames, len(AgentState)))
+    st[:, AgentState.X] = 30.0 + radius * np.sin(h)
+    st[:, AgentState.Y] = radius * (1 - np.cos(h))
+    st[:, AgentState.HEADING] = np.arctan2(np.sin(h), np.cos(h))
+    st[:, AgentState.VX] = speed * np.cos(h)
+    st[:, AgentState.VY] = speed * np.sin(h)
+    return st
+
+
+def with_accel(ctx: EpisodeContext, accel: np.ndarray) -> EpisodeContext:
+    return EpisodeContext(EpisodeLog(**{**ctx.log.__dict__, "ego_accel": accel}))
+
+
+def test_comfort_longitudinal_bound_is_open():
+    """Constant braking: the state's acceleration is exactly the braking rate, and nuPlan's bound
+    is an open interval (-4.05 itself is out)."""
+    frames = 31  # 3 s, the ego still moving at the end
+    for rate, comfortable in ((-4.0, True), (-4.05, False), (-4.1, False)):
+        v = 14.0 + rate * np.arange(F) * 0.1
+        ctx = episode(drive(5, 0, v)[:frames])
+        s = comfort_signals(ctx)
+        assert s["lon_accel"][1:] == pytest.approx(rate, abs=1e-9)
+        assert ego_is_comfortable(ctx) == (1.0 if comfortable else 0.0), rate
+
+
+@pytest.mark.parametrize(
+    ("speed", "radius", "failing"),
+    [
+        (10.0, 21.0, set()),  # lat 4.76 m/s^2, yaw rate 0.48 rad/s
+        (10.0, 20.0, {"lat_accel"}),  # lat v^2 / R = 5.0 > 4.89
+        (2.0, 2.2, set()),  # yaw rate 0.91 rad/s
+        (2.0, 2.0, {"yaw_rate"}),  # yaw rate 1.0 > 0.95, lat 2.0
+    ],
+)
+def test_comfort_on_circles(speed, radius, failing):
+    ctx = episode(circle(speed, radius, 41))
+    s = comfort_signals(ctx)
+    assert s["lat_accel"] == pytest.approx(speed**2 / radius, rel=1e-3)
+    assert s["yaw_rate"] == pytest.approx(speed / radius, rel=1e-6)
+    assert s["yaw_accel"] == pytest.approx(0.0, abs=1e-6) and s["jerk"] == pytest.approx(0.0, abs=1e-3)
+    checks = comfort_checks(ctx)
+    assert {k for k, ok in checks.items() if not ok} == failing
+    assert ego_is_comfortable(ctx) == (0.0 if failing else 1.0)
+
+
+@pytest.mark.parametrize(
+    ("column", "slope", "failing"),
+    [
+        (AccelIndex.LON, 4.0, set()),
+        (AccelIndex.LON, 5.0, {"lon_jerk"}),  # the magnitude's jerk is 5 too, under 8.37
+        (AccelIndex.LAT, 8.0, set()),
+        (AccelIndex.LAT, 9.0, {"jerk"}),  # lateral: only the magnitude's jerk sees it
+    ],
+)
+def test_comfort_jerks_from_recorded_state_accelerations(column, slope, failing):
+    """Recorded state accelerations are used as they are: a linear ramp has a jerk equal to its
+    slope (Savitzky-Golay filters are exact on polynomials)."""
+    frames = 5  # 0.4 s: the ramp stays inside the acceleration bounds
+    ctx = episode(drive(5, 0, 1.0)[:frames])
+    acc = np.zeros((frames, 2))
+    acc[:, column] = slope * np.arange(frames) * 0.1
+    ctx = with_accel(ctx, acc)
+    s = comfort_signals(ctx)
+    key = "lon_jerk" if column == AccelIndex.LON else "jerk"
+    assert s[key] == pytest.approx(slope, rel=1e-6)
+    assert {k for k, ok in comfort_checks(ctx).items() if not ok} == failing
+
+
+def test_comfort_recorded_acceleration_wins_over_the_poses():
+    ctx = episode(drive(5, 0, 10.0)[:21])
+    assert ego_is_comfortable(ctx) == 1.0
+    acc = np.zeros((21, 2))
+    acc[:, AccelIndex.LON] = 2.5  # over 2.40, although the poses show constant speed
+    assert comfort_checks(with_accel(ctx, acc))["lon_accel"] is False
+
+
+@pytest.mark.parametrize(("alpha", "comfortable"), [(1.9, True), (2.0, False)])
+def test_comfort_yaw_acceleration(alpha, comfortable):
+    """Heading 0.5 alpha t^2 over 0.4 s: yaw acceleration alpha (bound 1.93), yaw rate <= 0.8."""
+    frames = 5
+    t = np.arange(frames) * 0.1
+    ego = drive(5, 0, 1.0)[:frames]
+    ego[:, AgentState.HEADING] = 0.5 * alpha * t**2
+    ego[:, AgentState.VX] = np.cos(ego[:, AgentState.HEADING])
+    ego[:, AgentState.VY] = np.sin(ego[:, AgentState.HEADING])
+    ctx = episode(ego)
+    assert comfort_signals(ctx)["yaw_accel"] == pytest.approx(alpha, rel=1e-6)
+    assert comfort_checks(ctx)["yaw_accel"] is comfortable
+    assert ego_is_comfortable(ctx) == (1.0 if comfortable else 0.0)
+
+
+def test_episode_rejects_bad_recorded_accelerations():
+    ctx = episode(drive(5, 0, 10.0)[:21])
+    with pytest.raises(ValueError, match="ego_accel"):
+        with_accel(ctx, np.zeros((20, 2)))
+    with pytest.raises(ValueError, match="ego_accel"):
+        with_accel(ctx, np.full((21, 2), np.nan))
+
+
+# -- nuPlan's rear-axle convention for ahead / behind ---------------------------------------------
+
+
+def test_rear_axle_default_and_position():
+    ctx = episode(drive(30, 0, 10.0)[:3])
+    assert ctx.log.rear_axle_to_center_m == pytest.approx(4.5 * 1.461 / 5.176)
+    assert ctx.ego_rear_axle[0] == pytest.approx([30.0 - 4.5 * 1.461 / 5.176, 0.0])
+
+
+def test_collision_behind_is_judged_from_the_rear_axle():
+    """A track beside and behind the ego: 156.8 deg from the ego's centre (behind, as the centre
+    would say) but 146 deg from its rear axle (1.27 m further back), so nuPlan calls it lateral."""
+    ego = drive(30, 0, 10.0)
+    other = drive(26.5, 1.5, 10.0)
+    ctx = episode(ego, [(other, AgentType.CAR, 4.5, 1.9)])
+    (c,) = find_collisions(ctx)
+    assert c.frame == 0 and c.kind == CollisionType.ACTIVE_LATERAL
+    centred = EpisodeContext(EpisodeLog(**{**ctx.log.__dict__, "rear_axle_to_center_m": 0.0}))
+    assert find_collisions(centred)[0].kind == CollisionType.ACTIVE_REAR
+
+
+def test_ttc_ahead_is_judged_from_the_rear_axle():
+    """A track crossing from the left at 3 m/s, 32 deg off the ego's heading from its centre but
+    28 deg from its rear axle: nuPlan counts it as ahead; the boxes first meet at 0.3 s."""
+    ego = drive(30, 0, 10.0)[:11]
+    other = drive(36.0, 3.8, 3.0, heading=-np.pi / 2)[:11]
+    ctx = episode(ego, [(other, AgentType.CAR, 4.5, 1.9)])
+    assert ctx.in_one_lane[0]
+    assert time_to_collision(ctx, [])[0] == pytest.approx(0.3)
+    centred = EpisodeContext(EpisodeLog(**{**ctx.log.__dict__, "rear_axle_to_center_m": 0.0}))
+    assert time_to_collision(centred, [])[0] == np.inf

@@ -2,7 +2,8 @@
 
 Each track's collision counts once (its first frame of contact). A collision is classified at
 that frame: ego stopped (speed <= 0.05 m/s) -> STOPPED_EGO; else track stopped -> STOPPED_TRACK;
-else track behind the ego (relative angle > 150 deg) -> ACTIVE_REAR; else the ego's front bumper
+else track behind the ego (the angle between the ego's heading and the direction from its rear
+axle to the track's centre > 150 deg, nuPlan's convention) -> ACTIVE_REAR; else the ego's front bumper
 touches the track -> ACTIVE_FRONT; else ACTIVE_LATERAL. At fault: ACTIVE_FRONT, STOPPED_TRACK, and
 ACTIVE_LATERAL while the ego is not within one lane. Score = product over the classes VRU /
 vehicle / object of max(0, 1 - n / (threshold + 1)), thresholds 0 / 0 / 1.
@@ -89,8 +90,7 @@ def classify(ctx: EpisodeContext, f: int, n: int, ego_speed: float) -> Collision
         return CollisionType.STOPPED_EGO
     if AgentType(int(a.types[n])) == AgentType.STATIC or a.speed[n, f] <= STOPPED_SPEED_MPS:
         return CollisionType.STOPPED_TRACK
-    e = ctx.log.ego[f]
-    ang = relative_angle(e[: AgentState.Y + 1], e[AgentState.HEADING], a.xy[n, f])
+    ang = relative_angle(ctx.ego_rear_axle[f], ctx.log.ego[f, AgentState.HEADING], a.xy[n, f])
     if ang > BEHIND_ANGLE_RAD:
         return CollisionType.ACTIVE_REAR
     c = ctx.ego_corners[f]

@@ -37,6 +37,11 @@ class EpisodeContext:
         )
 
     @cached_property
+    def ego_rear_axle(self) -> np.ndarray:
+        """(F, 2) the ego's rear-axle position [m]."""
+        return self.log.ego_rear_axle
+
+    @cached_property
     def agent_corners(self) -> np.ndarray:
         """(N, F, 4, 2) corners of the other agents (meaningless where invalid)."""
         a = self.log.agents

@@ -10,6 +10,9 @@ from int2planner.scenario.containers import NUM_STATE, AgentTracks, MapData
 from int2planner.scenario.types import AgentState
 
 DT_S = 0.1
+#: nuPlan's ego (a Chrysler Pacifica, 5.176 m long) has its rear axle 1.461 m behind the box
+#: centre; other egos keep that fraction of their length.
+REAR_AXLE_TO_CENTER_FRACTION = 1.461 / 5.176
 
 
 @dataclass(frozen=True)
@@ -22,7 +25,11 @@ class EpisodeLog:
     - ``agents``: :class:`AgentTracks` of the other agents over the same ``F`` frames;
     - ``expert``: (E, S) the logged ego from t0 (E >= 2), the reference for progress;
     - ``route``: (R,) int lane indices of the expert's route (the scenario's primary route);
-    - ``map``: the scenario's :class:`MapData`.
+    - ``map``: the scenario's :class:`MapData`;
+    - ``ego_accel``: optional (F, 2) the ego's state accelerations [lon, lat] [m/s^2] in its own
+      frame, where the simulator recorded them (else the comfort metric derives them from ``ego``);
+    - ``rear_axle_to_center_m``: distance [m] from the ego's rear axle forward to its box centre
+      (default: nuPlan's fraction of ``ego_length``).
     """
 
     ego: np.ndarray
@@ -33,6 +40,8 @@ class EpisodeLog:
     route: np.ndarray
     map: MapData
     dt: float = DT_S
+    ego_accel: np.ndarray | None = None
+    rear_axle_to_center_m: float | None = None
 
     def __post_init__(self) -> None:
         f = self.ego.shape[0] if isinstance(self.ego, np.ndarray) else -1
@@ -48,6 +57,21 @@ class EpisodeLog:
             raise ValueError(f"episode.expert: shape {self.expert.shape}, expected (E >= 2, {NUM_STATE})")
         if not np.all(np.isfinite(self.ego)):
             raise ValueError("episode.ego: non-finite values")
+        if self.ego_accel is not None:
+            a = self.ego_accel
+            if not isinstance(a, np.ndarray) or a.shape != (f, 2) or not np.all(np.isfinite(a)):
+                raise ValueError(
+                    f"episode.ego_accel: shape {getattr(a, 'shape', None)}, expected finite ({f}, 2)"
+                )
+        if self.rear_axle_to_center_m is None:
+            object.__setattr__(self, "rear_axle_to_center_m", REAR_AXLE_TO_CENTER_FRACTION * self.ego_length)
+
+    @property
+    def ego_rear_axle(self) -> np.ndarray:
+        """(F, 2) the ego's rear-axle position [m] (nuPlan's reference for ahead / behind)."""
+        h = self.ego[:, AgentState.HEADING]
+        d = float(self.rear_axle_to_center_m)
+        return self.ego[:, : AgentState.Y + 1] - d * np.stack([np.cos(h), np.sin(h)], axis=-1)
 
     @property
     def num_frames(self) -> int:

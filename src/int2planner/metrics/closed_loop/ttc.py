@@ -6,7 +6,8 @@ at constant speed along their headings in 0.1 s steps (0.1 .. 2.9 s); the TTC is
 at which the boxes overlap (inf if none). Tracks considered: not yet collided with, and either
 ahead (relative angle < 30 deg) or, while the ego is between lanes or in a junction, not behind
 (relative angle <= 150 deg); among them only those whose boxes swept over 3 s overlap the ego's
-swept box. A frame with an at-fault collision has TTC 0.
+swept box. Relative angles are measured as nuPlan does: between the ego's heading and the
+direction from its rear axle to the track's centre. A frame with an at-fault collision has TTC 0.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def time_to_collision(ctx: EpisodeContext, collisions: list[Collision]) -> np.nd
         e = log.ego[f]
         exy, eh = e[: AgentState.Y + 1], e[AgentState.HEADING]
         cand = a.valid[:, f] & (first_hit > f)
-        ang = relative_angle(exy, eh, a.xy[:, f])
+        ang = relative_angle(ctx.ego_rear_axle[f], eh, a.xy[:, f])
         lateral_ok = (not ctx.in_one_lane[f]) or bool(junction[f])
         cand &= (ang < AHEAD_ANGLE_RAD) | (lateral_ok & (ang <= BEHIND_ANGLE_RAD))
         idx = np.flatnonzero(cand)
