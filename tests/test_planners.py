@@ -166,3 +166,51 @@ def test_registry_names_and_errors():
         make_planner("int2planner", "/nonexistent/ckpt")
     with pytest.raises(InputError, match="takes no checkpoint"):
         make_planner("idm", "x.ckpt")
+
+
+def test_pdm_comfort_score_is_the_metric():
+    """PDM-Closed's comfort term is the closed-loop metric itself: on bicycle rollouts that brake,
+    accelerate and turn at different rates it agrees with ego_is_comfortable on every one."""
+    from int2planner.dynamics import EgoStateIndex as E
+    from int2planner.dynamics import KinematicBicycle
+    from int2planner.metrics.closed_loop import EpisodeContext, EpisodeLog
+    from int2planner.metrics.closed_loop.comfort import ego_is_comfortable
+    from int2planner.scenario.containers import AgentTracks
+    from scenes import road_map
+
+    model = KinematicBicycle()
+    accels = [-5.0, -3.0, 0.0, 2.0, 2.6]
+    steer_rates = [0.0, 0.05, 0.3]
+    rollouts = []
+    for a in accels:
+        for sr in steer_rates:
+            st = np.array([[0.0, 0.0, 0.0, 10.0, 0.0]])
+            rows = [st[0]]
+            for _ in range(40):
+                st = model.step(st, np.array([a]), np.array([sr]))
+                rows.append(st[0])
+            rollouts.append(np.stack(rows))
+    full = np.stack(rollouts)  # (P, 41, 5)
+    pdm = PDMClosedPlanner()._comfortable(full)
+    m = road_map()
+    expected = []
+    for r in full:
+        ego = np.zeros((len(r), len(AgentState)))
+        ego[:, AgentState.X], ego[:, AgentState.Y] = r[:, E.X], r[:, E.Y]
+        ego[:, AgentState.HEADING] = r[:, E.HEADING]
+        ego[:, AgentState.VX] = r[:, E.SPEED] * np.cos(r[:, E.HEADING])
+        ego[:, AgentState.VY] = r[:, E.SPEED] * np.sin(r[:, E.HEADING])
+        agents = AgentTracks(
+            ids=np.zeros(0, "<U4"),
+            types=np.zeros(0, np.int8),
+            length=np.zeros(0, np.float32),
+            width=np.zeros(0, np.float32),
+            states=np.zeros((0, len(r), len(AgentState))),
+            valid=np.zeros((0, len(r)), bool),
+        )
+        log = EpisodeLog(
+            ego=ego, ego_length=4.5, ego_width=1.9, agents=agents, expert=ego, route=np.zeros(0, int), map=m
+        )
+        expected.append(ego_is_comfortable(EpisodeContext(log)))
+    assert pdm.tolist() == expected
+    assert 0 < sum(expected) < len(expected)  # both outcomes occur

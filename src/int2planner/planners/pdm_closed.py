@@ -22,12 +22,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from int2planner.dynamics import EgoStateIndex as E
 from int2planner.dynamics import LQRTracker, VehicleParams, state_from_kinematics, track
 from int2planner.geometry import box_corners, boxes_overlap
-from int2planner.metrics.closed_loop.comfort import ComfortBounds  # nuPlan's bounds, one definition
+from int2planner.metrics.closed_loop.comfort import (  # one definition of nuPlan's comfort
+    ComfortBounds,
+    kinematic_accelerations,
+    signals_from_states,
+    within_bounds,
+)
 from int2planner.planners.base import DT_S, Planner, PlannerInitialization, PlannerInput, Trajectory
 from int2planner.planners.common import (
     IDMParams,
@@ -355,29 +359,9 @@ class PDMClosedPlanner(Planner):
         return inside.reshape(ego_box.shape[0], -1).all(axis=1).astype(float)
 
     def _comfortable(self, full: np.ndarray) -> np.ndarray:
-        """(P,) 1 where the simulated motion meets nuPlan's comfort bounds (Savitzky-Golay derivatives)."""
-        c = self.config.comfort
-        n = full.shape[1]
-        win = min(15, n - (1 - n % 2))
-        if win < 5:
-            return np.ones(full.shape[0])
-        v = full[..., E.SPEED]
-        yaw = np.unwrap(full[..., E.HEADING], axis=1)
-        sg = dict(window_length=win, polyorder=2, delta=DT_S, axis=1)
-        lon_acc = savgol_filter(v, deriv=1, **sg)
-        lon_jerk = savgol_filter(v, deriv=2, **sg)
-        yaw_rate = savgol_filter(yaw, deriv=1, **sg)
-        yaw_acc = savgol_filter(yaw, deriv=2, **sg)
-        lat_acc = v * yaw_rate
-        lat_jerk = np.gradient(lat_acc, DT_S, axis=1)
-        jerk = np.hypot(lon_jerk, lat_jerk)
-        ok = (
-            (lon_acc >= c.min_lon_accel).all(1)
-            & (lon_acc <= c.max_lon_accel).all(1)
-            & (np.abs(lat_acc) <= c.max_abs_lat_accel).all(1)
-            & (np.abs(yaw_rate) <= c.max_abs_yaw_rate).all(1)
-            & (np.abs(yaw_acc) <= c.max_abs_yaw_accel).all(1)
-            & (np.abs(lon_jerk) <= c.max_abs_lon_jerk).all(1)
-            & (np.abs(jerk) <= c.max_abs_jerk).all(1)
-        )
+        """(P,) 1 where the simulated motion meets nuPlan's comfort bounds, computed by the metric's
+        own functions (so the scorer cannot drift from the metric it optimises)."""
+        heading, speed = full[..., E.HEADING], full[..., E.SPEED]
+        signals = signals_from_states(heading, kinematic_accelerations(heading, speed, DT_S), DT_S)
+        ok = np.logical_and.reduce(list(within_bounds(signals, self.config.comfort).values()))
         return ok.astype(float)

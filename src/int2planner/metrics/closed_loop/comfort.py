@@ -62,60 +62,75 @@ DECIMALS = 8
 
 
 def _savgol(x: np.ndarray, window: int, poly: int, deriv: int, dt: float) -> np.ndarray:
-    """nuPlan's Savitzky-Golay call: window cut to the signal, order below the window."""
-    w = min(window, len(x))
+    """nuPlan's Savitzky-Golay call along the last axis: window cut to the signal, order below it."""
+    w = min(window, x.shape[-1])
     p = min(poly, w - 1)
     if deriv > p:  # too short to estimate this derivative
-        return np.zeros(len(x))
-    return savgol_filter(x, window_length=w, polyorder=p, deriv=deriv, delta=dt)
+        return np.zeros_like(x)
+    return savgol_filter(x, window_length=w, polyorder=p, deriv=deriv, delta=dt, axis=-1)
+
+
+def kinematic_accelerations(heading: np.ndarray, speed: np.ndarray, dt: float) -> np.ndarray:
+    """(..., F, 2) state accelerations [lon, lat] [m/s^2] of a kinematic vehicle.
+
+    ``heading`` (..., F) [rad] (unwrapped or not), ``speed`` (..., F) signed forward speed [m/s],
+    F >= 2. The lon acceleration of frame ``f`` is (v[f] - v[f-1]) / dt (frame 0 repeats frame 1),
+    the lat one v x the heading's central-difference rate.
+    """
+    h = np.unwrap(heading, axis=-1)
+    lon = np.empty_like(speed, dtype=float)
+    lon[..., 1:] = np.diff(speed, axis=-1) / dt
+    lon[..., 0] = lon[..., 1]
+    yaw_rate = np.gradient(h, dt, axis=-1)
+    return np.stack([lon, speed * yaw_rate], axis=-1)
 
 
 def state_accelerations(log: EpisodeLog) -> np.ndarray:
-    """(F, 2) the ego's state accelerations [lon, lat] [m/s^2] (see the module docstring).
-
-    ``log.ego_accel`` when recorded; else the lon acceleration of frame ``f`` is
-    (v[f] - v[f-1]) / dt of the signed forward speed ``v`` (frame 0 repeats frame 1) and the lat
-    one is v x the heading's central-difference rate.
-    """
+    """(F, 2) the ego's state accelerations [lon, lat] [m/s^2]: ``log.ego_accel`` when recorded,
+    else :func:`kinematic_accelerations` of its poses and signed forward speed."""
     if log.ego_accel is not None:
         return log.ego_accel
-    e, dt = log.ego, log.dt
-    h = np.unwrap(e[:, AgentState.HEADING])
+    e = log.ego
+    h = e[:, AgentState.HEADING]
     v = e[:, AgentState.VX] * np.cos(h) + e[:, AgentState.VY] * np.sin(h)
-    lon = np.empty_like(v)
-    lon[1:] = np.diff(v) / dt
-    lon[0] = lon[1]
-    yaw_rate = np.gradient(h, dt)
-    return np.stack([lon, v * yaw_rate], axis=-1)
+    return kinematic_accelerations(h, v, log.dt)
 
 
-def comfort_signals(ctx: EpisodeContext) -> dict[str, np.ndarray]:
-    """Per-frame signals (F,): lon_accel, lat_accel, yaw_rate, yaw_accel, lon_jerk, jerk."""
-    log, dt = ctx.log, ctx.log.dt
-    acc = state_accelerations(log)
-    magnitude = np.hypot(acc[:, AccelIndex.LON], acc[:, AccelIndex.LAT])
-    lon = _savgol(acc[:, AccelIndex.LON], ACCEL_WINDOW, 2, 0, dt)
-    lat = _savgol(acc[:, AccelIndex.LAT], ACCEL_WINDOW, 2, 0, dt)
-    mag = _savgol(magnitude, ACCEL_WINDOW, 2, 0, dt)
-    h = np.unwrap(log.ego[:, AgentState.HEADING])
+def signals_from_states(heading: np.ndarray, accel: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """nuPlan's six comfort signals (..., F) from headings (..., F) [rad] and state accelerations
+    (..., F, 2) [lon, lat] [m/s^2] (see the module docstring): lon_accel, lat_accel, yaw_rate,
+    yaw_accel, lon_jerk, jerk."""
+    magnitude = np.hypot(accel[..., AccelIndex.LON], accel[..., AccelIndex.LAT])
+    lon = np.round(_savgol(accel[..., AccelIndex.LON], ACCEL_WINDOW, 2, 0, dt), DECIMALS)
+    lat = np.round(_savgol(accel[..., AccelIndex.LAT], ACCEL_WINDOW, 2, 0, dt), DECIMALS)
+    mag = np.round(_savgol(magnitude, ACCEL_WINDOW, 2, 0, dt), DECIMALS)
+    h = np.unwrap(heading, axis=-1)
     signals = {
         "lon_accel": lon,
         "lat_accel": lat,
         "yaw_rate": _savgol(h, YAW_WINDOW, 2, 1, dt),
         "yaw_accel": _savgol(h, YAW_WINDOW, 3, 2, dt),
-        "lon_jerk": _savgol(np.round(lon, DECIMALS), JERK_WINDOW, 2, 1, dt),
-        "jerk": _savgol(np.round(mag, DECIMALS), JERK_WINDOW, 2, 1, dt),
+        "lon_jerk": _savgol(lon, JERK_WINDOW, 2, 1, dt),
+        "jerk": _savgol(mag, JERK_WINDOW, 2, 1, dt),
     }
     return {k: np.round(v, DECIMALS) for k, v in signals.items()}
 
 
-def _inside(x: np.ndarray, lo: float, hi: float) -> bool:
-    return bool(np.all((x > lo) & (x < hi)))
+def comfort_signals(ctx: EpisodeContext) -> dict[str, np.ndarray]:
+    """Per-frame signals (F,) of the episode's ego (:func:`signals_from_states`)."""
+    log = ctx.log
+    return signals_from_states(log.ego[:, AgentState.HEADING], state_accelerations(log), log.dt)
 
 
-def comfort_checks(ctx: EpisodeContext, bounds: ComfortBounds = ComfortBounds()) -> dict[str, bool]:
-    """Whether each of the six signals stays strictly within its bounds."""
-    s, b = comfort_signals(ctx), bounds
+def _inside(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    return np.all((x > lo) & (x < hi), axis=-1)
+
+
+def within_bounds(
+    signals: dict[str, np.ndarray], bounds: ComfortBounds = ComfortBounds()
+) -> dict[str, np.ndarray]:
+    """Per signal, (...) bool: it stays strictly within its bounds over the last axis."""
+    s, b = signals, bounds
     return {
         "lon_accel": _inside(s["lon_accel"], b.min_lon_accel, b.max_lon_accel),
         "lat_accel": _inside(s["lat_accel"], -b.max_abs_lat_accel, b.max_abs_lat_accel),
@@ -124,6 +139,11 @@ def comfort_checks(ctx: EpisodeContext, bounds: ComfortBounds = ComfortBounds())
         "lon_jerk": _inside(s["lon_jerk"], -b.max_abs_lon_jerk, b.max_abs_lon_jerk),
         "jerk": _inside(s["jerk"], -b.max_abs_jerk, b.max_abs_jerk),
     }
+
+
+def comfort_checks(ctx: EpisodeContext, bounds: ComfortBounds = ComfortBounds()) -> dict[str, bool]:
+    """Whether each of the six signals of the episode's ego stays strictly within its bounds."""
+    return {k: bool(v) for k, v in within_bounds(comfort_signals(ctx), bounds).items()}
 
 
 def ego_is_comfortable(ctx: EpisodeContext, bounds: ComfortBounds = ComfortBounds()) -> float:
