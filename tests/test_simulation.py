@@ -340,11 +340,25 @@ class JitteryLogReplay(Planner):
 
 
 def test_jittery_log_replay_scores_close_to_log_replay(cl_ds, tmp_path):
-    """The tracker, not the jitter, must decide: 0.2 m of jitter on the expert's plan costs little."""
+    """The tracker, not the jitter, must decide: 0.2 m of jitter on the expert's plan costs little.
+
+    Comfort is left out of the comparison: fresh jitter at every step does make the ride rougher
+    (the tracker's acceleration varies by a few tenths of a m/s^2 from step to step), and nuPlan's
+    comfort method, which smooths the state's acceleration over only 8 frames, sees that in
+    scenarios whose expert is near a bound (docs/closed_loop.md)."""
+    from int2planner.metrics.closed_loop import combine
+
     clean = _run(cl_ds, tmp_path / "lr.json")
     noisy = _run(cl_ds, tmp_path / "jit.json", planner="test_simulation:JitteryLogReplay")
     assert noisy["failed"] == []
-    assert noisy["score"] >= clean["score"] - 0.05, (noisy["per_scenario"], clean["score"])
+
+    def without_comfort(entry):
+        return combine({**entry, "ego_is_comfortable": 1.0})
+
+    n = len(clean["per_scenario"])
+    clean_nc = sum(map(without_comfort, clean["per_scenario"])) / n
+    noisy_nc = sum(map(without_comfort, noisy["per_scenario"])) / n
+    assert noisy_nc >= clean_nc - 0.05, (noisy["per_scenario"], clean_nc)
     for a, b in zip(noisy["per_scenario"], clean["per_scenario"]):
         assert a["ego_progress"] >= 0.9 * b["ego_progress"]
         assert a["drivable_area_compliance"] == b["drivable_area_compliance"]
