@@ -89,7 +89,8 @@ def convert(kind: str, src: Path, out: Path, overwrite: bool) -> None:
     from int2planner.sources.convert import convert_dataset
 
     report = convert_dataset(kind, src, out, overwrite=overwrite)
-    click.echo(f"wrote {report.scenarios} scenarios from {report.converted} file(s) to {out}")
+    skipped = f"; skipped {len(report.skipped)} (listed on stderr)" if report.skipped else ""
+    click.echo(f"wrote {report.scenarios} scenarios from {report.converted} file(s) to {out}{skipped}")
     for path, reason in report.skipped:
         click.echo(f"skipped {path}: {reason}", err=True)
 
@@ -353,6 +354,13 @@ def evaluate(
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
 @click.option("--workers", type=int, default=1, show_default=True, help="Processes (one SUMO each).")
 @click.option("--ray", "ray_address", default=None, help="Ray cluster address ('local' starts one here).")
+@click.option(
+    "--threads",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Intra-op threads of each simulation process (the same in every backend: results are too).",
+)
 @click.option("--split", "split_file", type=click.Path(path_type=Path), default=None, help="A split file.")
 @click.option("--limit", type=int, default=None, help="Only the first N scenarios.")
 @click.option("--max-steps", type=int, default=150, show_default=True, help="Planner steps per scenario.")
@@ -366,6 +374,7 @@ def simulate(
     out: Path,
     workers: int,
     ray_address: str | None,
+    threads: int,
     split_file: Path | None,
     limit: int | None,
     max_steps: int,
@@ -391,6 +400,7 @@ def simulate(
         episode=EpisodeConfig(mode=mode_of(mode), max_steps=max_steps, step_budget_s=step_budget_s),
         workers=workers,
         ray_address=ray_address,
+        threads=threads,
         scenario_ids=ids,
     )
     result = run_simulation(config, out, progress=not quiet)

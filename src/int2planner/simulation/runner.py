@@ -6,22 +6,41 @@ from the dataset folder itself (with Ray, the folder must be reachable from ever
 finished scenario (scored or failed) is appended as one JSON line to ``OUT.partial.jsonl`` next
 to the output; a rerun with the same settings skips the scenarios listed there. The final JSON
 (DESIGN §9) is written atomically and the sidecar removed.
+
+The backends give identical results (same entries, bit for bit): every simulation process, this
+one included when ``workers == 1``, runs torch with ``SimulateConfig.threads`` intra-op threads
+(default 1; a learned planner's plans change in the last bits with the thread count).
+
+A process that dies in a scenario (libsumo can segfault, which no exception handler sees) fails
+that scenario with :data:`DIED` and the run goes on, whatever the backend:
+
+- one worker: the scenario runs in this process; a ``started`` line in the sidecar marks it, and
+  the resumed run records it as died instead of crashing on it again;
+- a process pool: at most ``workers`` scenarios are in flight; when a worker dies the pool breaks
+  and every in-flight scenario is a suspect. Each suspect is run again alone in a fresh one-worker
+  pool (the one that dies again is failed, the others are scored), then a fresh pool goes on;
+- Ray: the dead worker's task raises ``WorkerCrashedError``; only that scenario fails.
+
+Failed scenarios (died, planner or SUMO errors) are listed under ``failed`` with their types and
+count as 0: in ``score``, in each of the eight ``metrics`` means and in ``by_type``, so every
+mean is over all ``scenarios`` and ``metrics`` stays consistent with ``score``. ``scored`` counts
+the scenarios that were not failed.
 """
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from int2planner.errors import InputError
 from int2planner.metrics.closed_loop import MetricName
@@ -32,16 +51,13 @@ from int2planner.simulation.world import Mode, SumoError
 
 @dataclass(frozen=True)
 class PlannerSpec:
-    """How a worker builds the planner: a registry name (``make_planner``) or ``module:factory``."""
+    """How a worker builds the planner: a built-in name or ``package.module:Class``
+    (:func:`~int2planner.planners.registry.make_planner`, the same path as ``evaluate``)."""
 
     name: str
     checkpoint: str | None = None
 
     def build(self) -> Planner:
-        if ":" in self.name:
-            module, attr = self.name.split(":", 1)
-            factory = getattr(importlib.import_module(module), attr)
-            return factory() if self.checkpoint is None else factory(self.checkpoint)
         from int2planner.planners.registry import make_planner
 
         return make_planner(self.name, checkpoint=self.checkpoint)
@@ -49,7 +65,12 @@ class PlannerSpec:
 
 @dataclass(frozen=True)
 class SimulateConfig:
-    """Settings of a ``simulate`` run (``workers`` and ``ray_address`` change speed, not results)."""
+    """Settings of a ``simulate`` run (``workers`` and ``ray_address`` change speed, not results).
+
+    ``threads``: torch / OpenMP intra-op threads of every simulation process, whatever the
+    backend (a learned planner's plans change in the last bits with the thread count, so it is
+    a setting of the results, not of the speed).
+    """
 
     data: Path
     planner: PlannerSpec
@@ -57,10 +78,13 @@ class SimulateConfig:
     workers: int = 1
     ray_address: str | None = None
     scenario_ids: tuple[str, ...] | None = None  # default: every scenario of the dataset
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if self.workers < 1:
             raise InputError(f"--workers {self.workers}: must be at least 1")
+        if self.threads < 1:
+            raise InputError(f"--threads {self.threads}: must be at least 1")
 
     def header(self) -> dict[str, Any]:
         """What must match for a sidecar to be resumed."""
@@ -71,6 +95,7 @@ class SimulateConfig:
             "mode": str(self.episode.mode),
             "max_steps": self.episode.max_steps,
             "step_budget_s": self.episode.step_budget_s,
+            "threads": self.threads,
         }
 
 
@@ -78,16 +103,50 @@ class SimulateConfig:
 
 _STATE: dict[str, Any] = {}
 
+DIED = "the simulation process died in this scenario (a SUMO crash?)"
+
 
 def _limit_threads(threads: int) -> None:
-    """Worker initializer: ``threads`` intra-op threads for torch (and OpenMP), so that N workers
-    with a learned planner do not oversubscribe the cores."""
+    """Worker initializer: ``threads`` intra-op threads for torch (and OpenMP), the same in
+    every backend (:class:`SimulateConfig`)."""
     os.environ["OMP_NUM_THREADS"] = str(threads)
     try:
         import torch
     except ImportError:
         return
     torch.set_num_threads(threads)
+
+
+def _torch_threads() -> int | None:
+    try:
+        import torch
+    except ImportError:
+        return None
+    return torch.get_num_threads()
+
+
+@contextmanager
+def _threads_here(threads: int) -> Iterator[None]:
+    """:func:`_limit_threads` in this process for a ``with`` block, then the previous setting."""
+    env, before = os.environ.get("OMP_NUM_THREADS"), _torch_threads()
+    _limit_threads(threads)
+    try:
+        yield
+    finally:
+        if before is not None:
+            _limit_threads(before)
+        if env is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = env
+
+
+def _simulate_ray(
+    threads: int, data: str, scenario_id: str, spec: PlannerSpec, episode: EpisodeConfig
+) -> dict[str, Any]:
+    """:func:`simulate_one` in a Ray worker, with the run's thread count."""
+    _limit_threads(threads)
+    return simulate_one(data, scenario_id, spec, episode)
 
 
 def _worker_state(data: str, spec: PlannerSpec) -> tuple[Any, Planner]:
@@ -169,22 +228,55 @@ def read_sidecar(path: Path, header: dict[str, Any]) -> dict[str, dict[str, Any]
     # started but never finished: the process died in it (libsumo can segfault, which no
     # exception handler sees); it fails instead of crashing every resumed run again
     for sid in sorted(started - set(done)):
-        done[sid] = {"id": sid, "error": "the simulation process died in this scenario (a SUMO crash?)"}
+        done[sid] = {"id": sid, "error": DIED}
     return done
 
 
 # -- the run --------------------------------------------------------------------------------------
 
 
-def _aggregate(
-    config: SimulateConfig, entries: list[dict[str, Any]], wall_s: float, steps_this_run: int
-) -> dict[str, Any]:
-    """The result JSON. ``steps_per_s`` counts only the steps simulated in this invocation (a
-    resumed run's earlier scenarios are not in ``wall_s``)."""
-    ok = [e for e in entries if "error" not in e]
-    failed = [{"id": e["id"], "error": e["error"]} for e in entries if "error" in e]
+def _summary(entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """``scenarios``, ``scored``, ``score`` and the eight ``metrics`` means of ``entries``; a
+    failed entry counts as 0 in every mean (no entries: score 0, metrics None)."""
     n = len(entries)
-    metrics = {str(m): (float(np.mean([e[m] for e in ok])) if ok else None) for m in MetricName}
+    ok = [e for e in entries if "error" not in e]
+
+    def mean(key: str) -> float | None:
+        return float(sum(float(e[key]) for e in ok) / n) if n else None
+
+    return {
+        "scenarios": n,
+        "scored": len(ok),
+        "score": mean("score") if n else 0.0,
+        "metrics": {str(m): mean(str(m)) for m in MetricName},
+    }
+
+
+def _aggregate(
+    config: SimulateConfig,
+    entries: list[dict[str, Any]],
+    wall_s: float,
+    steps_this_run: int,
+    types_of: dict[str, tuple[str, ...]] | None = None,
+) -> dict[str, Any]:
+    """The result JSON. Failed entries keep their types (from ``types_of``, the dataset's id ->
+    types, where given: a scenario that failed before it was read has none of its own) and count
+    as 0 in every mean (module docstring); ``by_type`` counts a scenario under each of its types.
+    ``steps_per_s`` counts only the steps simulated in this invocation (a resumed run's earlier
+    scenarios are not in ``wall_s``)."""
+    types_of = types_of or {}
+    entries = [
+        {**e, "types": list(types_of.get(e["id"], e.get("types", ())))}
+        if "error" in e or "types" not in e
+        else e
+        for e in entries
+    ]
+    ok = [e for e in entries if "error" not in e]
+    failed = [{"id": e["id"], "types": e["types"], "error": e["error"]} for e in entries if "error" in e]
+    by_type = {
+        t: _summary([e for e in entries if t in e["types"]])
+        for t in sorted({t for e in entries for t in e["types"]})
+    }
     timing: dict[str, float] = {}
     for e in ok:
         for k, v in e.get("timing", {}).items():
@@ -193,9 +285,8 @@ def _aggregate(
     return {
         "planner": config.planner.name,
         "mode": str(config.episode.mode),
-        "scenarios": n,
-        "score": float(sum(e["score"] for e in ok) / n) if n else 0.0,
-        "metrics": metrics,
+        **_summary(entries),
+        "by_type": by_type,
         "per_scenario": ok,
         "failed": failed,
         "wall_s": round(wall_s, 3),
@@ -267,30 +358,81 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
     if config.ray_address is not None:
         _run_ray(config, data, todo, record)
     elif config.workers == 1:
-        for sid in todo:
-            _append_line(side, {"started": sid})
-            try:
-                entry = simulate_one(data, sid, config.planner, config.episode)
-            except BaseException:
-                _append_line(side, {"aborted": sid})
-                raise
-            record(entry)
+        with _threads_here(config.threads):
+            for sid in todo:
+                _append_line(side, {"started": sid})
+                try:
+                    entry = simulate_one(data, sid, config.planner, config.episode)
+                except BaseException:
+                    _append_line(side, {"aborted": sid})
+                    raise
+                record(entry)
     else:
-        threads = max(1, (os.cpu_count() or 1) // config.workers)  # one core's share each
-        with ProcessPoolExecutor(
-            config.workers, mp_context=get_context("spawn"), initializer=_limit_threads, initargs=(threads,)
-        ) as pool:
-            futures = [pool.submit(simulate_one, data, sid, config.planner, config.episode) for sid in todo]
-            for fut in as_completed(futures):
-                record(fut.result())
+        _run_pool(config, data, todo, record)
     wall = time.perf_counter() - t0
-    result = _aggregate(config, [done[i] for i in ids], wall, new_steps[0])
+    entries = [done[i] for i in ids]
+    types_of = ds.scenario_types() if any("error" in e for e in entries) else None
+    result = _aggregate(config, entries, wall, new_steps[0], types_of)
     _atomic_write_json(out, result)
     side.unlink(missing_ok=True)
     return result
 
 
-def _run_ray(config: SimulateConfig, data: str, todo: list[str], record) -> None:
+Record = Callable[[dict[str, Any]], None]
+
+
+def _pool_round(
+    config: SimulateConfig, data: str, queue: list[str], workers: int, record: Record
+) -> list[str]:
+    """Run scenarios taken from the front of ``queue`` on a fresh pool of ``workers`` processes,
+    at most ``workers`` in flight (so that every submitted scenario is running), until the queue
+    is empty (returns []) or a worker dies (returns the ids in flight then, in submission order;
+    they are not recorded, the scenarios that finished before are)."""
+    pool = ProcessPoolExecutor(
+        workers, mp_context=get_context("spawn"), initializer=_limit_threads, initargs=(config.threads,)
+    )
+    running: dict[Future[dict[str, Any]], str] = {}
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                try:
+                    fut = pool.submit(simulate_one, data, queue[0], config.planner, config.episode)
+                except BrokenProcessPool:
+                    if not running:  # nothing in flight to blame: the pool cannot start workers
+                        raise
+                    break
+                running[fut] = queue.pop(0)
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            if any(isinstance(f.exception(), BrokenProcessPool) for f in finished):
+                wait(running)  # a broken pool fails every future it holds at once
+                suspects = []
+                for fut, sid in running.items():
+                    if isinstance(fut.exception(), BrokenProcessPool):
+                        suspects.append(sid)
+                    else:
+                        record(fut.result())
+                return suspects
+            for fut in finished:
+                record(fut.result())
+                del running[fut]
+        return []
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_pool(config: SimulateConfig, data: str, todo: list[str], record: Record) -> None:
+    """The process-pool backend: ``config.workers`` processes; a scenario whose worker dies is
+    found by running the scenarios in flight at that moment again, one at a time (module
+    docstring), and recorded as failed with :data:`DIED`."""
+    queue = list(todo)
+    while queue:
+        suspects = _pool_round(config, data, queue, config.workers, record)
+        for sid in suspects:
+            if _pool_round(config, data, [sid], 1, record):
+                record({"id": sid, "error": DIED})
+
+
+def _run_ray(config: SimulateConfig, data: str, todo: list[str], record: Record) -> None:
     try:
         import ray
     except ImportError:
@@ -298,14 +440,19 @@ def _run_ray(config: SimulateConfig, data: str, todo: list[str], record) -> None
     started = False
     if not ray.is_initialized():
         address = None if config.ray_address in ("", "local") else config.ray_address
-        ray.init(address=address, num_cpus=config.workers if address is None else None, log_to_driver=False)
+        cpus = config.workers * config.threads if address is None else None
+        ray.init(address=address, num_cpus=cpus, log_to_driver=False)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(simulate_one)
-        pending = [remote.remote(data, sid, config.planner, config.episode) for sid in todo]
+        remote = ray.remote(num_cpus=config.threads, max_retries=0)(_simulate_ray)
+        pending = [remote.remote(config.threads, data, sid, config.planner, config.episode) for sid in todo]
+        ids = dict(zip(pending, todo))
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
-            record(ray.get(ready[0]))
+            try:
+                record(ray.get(ready[0]))
+            except (ray.exceptions.WorkerCrashedError, ray.exceptions.OutOfMemoryError):
+                record({"id": ids[ready[0]], "error": DIED})  # max_retries=0: the task is not redone
     finally:
         if started:
             ray.shutdown()

@@ -3,7 +3,8 @@
 - ``val``: up to ``per_type`` (100) scenarios per scenario type, drawn with a fixed seed
   (nuPlan's Val14); a scenario with several types can be drawn for each of them;
 - ``hard``: per type, the ``per_type`` (20) scenarios on which a reference planner (PDM-Closed)
-  scored worst in a ``simulate`` result (nuPlan's Test14-hard); failed scenarios count as 0.
+  scored worst in a ``simulate`` result (nuPlan's Test14-hard); failed scenarios count as 0,
+  under their types (looked up in the dataset where the result lists none).
 
 A split file is JSON: ``{"kind", "data", "scenarios": [ids], "by_type": {type: [ids]}, ...}``
 and ``simulate --split`` runs only its scenarios.
@@ -46,19 +47,26 @@ def val_split(
     return out
 
 
-def hard_split(result: dict[str, Any], per_type: int = 20) -> dict[str, list[str]]:
-    """Per type, the ``per_type`` lowest-scoring scenarios of a ``simulate`` result."""
+def hard_split(
+    result: dict[str, Any], per_type: int = 20, types_of: dict[str, tuple[str, ...]] | None = None
+) -> dict[str, list[str]]:
+    """Per type, the ``per_type`` lowest-scoring scenarios of a ``simulate`` result (ties by id).
+
+    A failed scenario scores 0 (so it is among the hardest) under its types: those its ``failed``
+    entry lists, else those of ``types_of`` (the dataset's id -> types; older results wrote
+    failures without types)."""
+    types_of = types_of or {}
     score: dict[str, float] = {}
-    types_of: dict[str, list[str]] = {}
+    types: dict[str, list[str]] = {}
     for e in result.get("per_scenario", []):
         score[e["id"]] = float(e["score"])
-        types_of[e["id"]] = list(e.get("types", []))
+        types[e["id"]] = list(e.get("types", []))
     for e in result.get("failed", []):
         score[e["id"]] = 0.0
-        types_of.setdefault(e["id"], list(e.get("types", [])))
+        types[e["id"]] = list(e.get("types") or types_of.get(e["id"], ()))
     out: dict[str, list[str]] = {}
     for t in ScenarioType:
-        ids = sorted(i for i, ts in types_of.items() if str(t) in ts)
+        ids = sorted(i for i, ts in types.items() if str(t) in ts)
         if ids:
             out[str(t)] = sorted(ids, key=lambda i: (score[i], i))[:per_type]
     return out
@@ -92,7 +100,8 @@ def write_split(
             raise InputError(f"--result {result_path}: unreadable simulate result ({e})") from None
         if "per_scenario" not in result:
             raise InputError(f"--result {result_path}: not a simulate result (no per_scenario)")
-        by_type = hard_split(result, per_type or 20)
+        missing = any(not e.get("types") for e in result.get("failed", []))
+        by_type = hard_split(result, per_type or 20, scenario_types(data) if missing else None)
         extra = {"reference_planner": result.get("planner"), "mode": result.get("mode")}
     ids = sorted({i for v in by_type.values() for i in v})
     split = {

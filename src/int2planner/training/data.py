@@ -1,9 +1,27 @@
-"""Streaming training data: an IterableDataset over the store's shards, sharded by worker and rank.
+"""Streaming training data: an IterableDataset over the store's shards, dealt to readers.
 
-Memory stays flat: each worker holds one shard's scenarios at a time. The training stream is
-infinite and deterministic (pass ``e`` visits the shards in an order drawn from ``(seed, e)`` and
-each shard's scenarios in an order drawn from ``(seed, e, shard)``), so a resumed run skips exactly
-the samples it had consumed and continues where it stopped.
+A *reader* is one DataLoader worker of one rank: ``readers = world_size x num_workers``, reader
+``rank * num_workers + role``. Pass ``e`` of a split is a sequence of its ``N`` scenarios: the
+shards in an order drawn from ``(seed, e)`` and each shard's scenarios in an order drawn from
+``(seed, e, shard)`` (storage order for the finite pass). The readers split it without overlap:
+
+- training (infinite): the passes are laid end to end and cut into blocks of
+  ``B = ceil(N / readers)`` positions; block ``c`` belongs to reader ``c % readers``. Every
+  position of every pass goes to exactly one reader, each reader gets the same number of samples
+  per round of blocks (so all readers move through the passes at one pace) and reads only the
+  shards its blocks span, one at a time. With fewer scenarios than readers
+  ``B = 1`` and readers take single scenarios in turn; nothing is read twice within a pass;
+- validation (finite): one pass in storage order, cut into ``readers`` contiguous blocks
+  ``[r N // readers, (r + 1) N // readers)``: every scenario exactly once over all readers,
+  and ranks differ by at most one scenario. Nothing is padded or repeated to even out the ranks
+  (Lightning does not pad an IterableDataset either): ranks may run a different number of
+  validation batches, which is safe as long as validation logs are reduced at the end of the
+  epoch (``sync_dist`` of epoch-level logs), and needs ``N >= world_size`` so that every rank
+  has at least one batch.
+
+Memory stays flat: a reader holds one shard's scenarios at a time. The stream is deterministic,
+so a resumed run skips exactly the samples it had consumed (arithmetic on the deal, no reading)
+and continues where it stopped.
 """
 
 from __future__ import annotations
@@ -50,8 +68,8 @@ class ScenarioStream(IterableDataset):
     """Yields (PlannerFeatures, PlannerTargets) of the scenarios of one split.
 
     ``infinite`` (training): passes over the data repeat forever, shuffled per pass. Otherwise
-    one pass in storage order (validation). Shards are dealt to the ``world x workers`` readers
-    round-robin; a reader whose deal is empty reads the whole list (tiny datasets).
+    one pass in storage order (validation). The readers split every pass without overlap (see
+    the module docstring and :meth:`deal`).
     """
 
     def __init__(
@@ -94,36 +112,65 @@ class ScenarioStream(IterableDataset):
         b = self.position.consumed_batches
         return math.ceil(max(b - role, 0) / num_workers) * self.batch_size
 
+    def _pass_order(self, epoch: int) -> tuple[list[int], np.ndarray]:
+        """Pass ``epoch``'s shard order (shards holding the split) and the first position of each."""
+        order = [k for k, c in enumerate(self.shard_counts) if c > 0]
+        if self.infinite:
+            np.random.default_rng([self.seed, epoch]).shuffle(order)
+        starts = np.cumsum([0] + [self.shard_counts[k] for k in order[:-1]])
+        return order, starts
+
+    def _shard_order(self, epoch: int, k: int) -> np.ndarray:
+        """Pass ``epoch``'s order of shard ``k``'s scenarios of the split (indices into them)."""
+        idx = np.arange(self.shard_counts[k])
+        if self.infinite:
+            np.random.default_rng([self.seed, epoch, k]).shuffle(idx)
+        return idx
+
+    def _positions(self, reader: int, readers: int, skip: int) -> Iterator[tuple[int, int]]:
+        """(pass, position in the pass) of the samples of ``reader`` from its ``skip``-th on."""
+        n = sum(self.shard_counts)
+        if n == 0:
+            return
+        if not self.infinite:
+            lo, hi = reader * n // readers, (reader + 1) * n // readers
+            for j in range(lo + skip, hi):
+                yield 0, j
+            return
+        block = -(-n // readers)
+        s = skip
+        while True:
+            rnd, off = divmod(s, block)
+            yield divmod((rnd * readers + reader) * block + off, n)
+            s += 1
+
+    def deal(self, reader: int, readers: int, skip: int = 0) -> Iterator[tuple[int, int, int]]:
+        """(pass, shard, index among the shard's scenarios of the split) of each sample that
+        ``reader`` of ``readers`` reads, in order, from its ``skip``-th sample on (endless
+        when ``infinite``)."""
+        epoch, order, starts = -1, [], np.zeros(0, dtype=np.int64)
+        key, idx = (-1, -1), np.zeros(0, dtype=np.int64)
+        for e, j in self._positions(reader, readers, skip):
+            if e != epoch:
+                epoch, (order, starts) = e, self._pass_order(e)
+            slot = int(np.searchsorted(starts, j, side="right")) - 1
+            k = order[slot]
+            if key != (e, k):
+                key, idx = (e, k), self._shard_order(e, k)
+            yield e, k, int(idx[j - int(starts[slot])])
+
     def __iter__(self) -> Iterator[tuple[PlannerFeatures, PlannerTargets]]:
         ds = Dataset(self.root)
         builder = FeatureBuilder(self.features, self.intentions)
         role, nw, readers = self._role()
         reader = _rank_world()[0] * nw + role
         skip = self._skip_samples(role, nw) if self.infinite else 0
-        shards = [k for k, c in enumerate(self.shard_counts) if c > 0]
-        if not shards:
-            return
-        epoch = 0
-        while True:
-            order = list(shards)
-            if self.infinite:
-                np.random.default_rng([self.seed, epoch]).shuffle(order)
-            mine = order[reader::readers] or order
-            for k in mine:
-                count = self.shard_counts[k]
-                if skip >= count:  # skip whole shards without reading them
-                    skip -= count
-                    continue
-                scenarios = list(ds.iter_shard(k, self.split))
-                idx = np.arange(len(scenarios))
-                if self.infinite:
-                    np.random.default_rng([self.seed, epoch, k]).shuffle(idx)
-                for i in idx[skip:]:
-                    yield builder.build_sample(scenarios[int(i)])
-                skip = 0
-            if not self.infinite:
-                return
-            epoch += 1
+        loaded, scenarios = -1, []
+        for _, k, i in self.deal(reader, readers, skip):
+            if k != loaded:
+                scenarios = []  # drop the last shard first: one shard in memory at a time
+                scenarios, loaded = list(ds.iter_shard(k, self.split)), k
+            yield builder.build_sample(scenarios[i])
 
 
 def make_loader(stream: ScenarioStream, batch_size: int, num_workers: int) -> DataLoader:
