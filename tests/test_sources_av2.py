@@ -179,3 +179,37 @@ def test_missing_annotation_column_and_pose(tmp_path):
     feather.write_feather(poses.filter(keep), bad / "city_SE3_egovehicle.feather")
     with pytest.raises(InputError, match=f"no ego pose at annotation timestamp {first}"):
         av2_source.read_unit(bad)
+
+
+def test_a_file_converts_as_the_log_it_belongs_to(tmp_path, forecast, sensor):
+    from int2planner.sources.convert import convert_dataset
+
+    folder, log, _ = forecast
+    parquet = folder / f"scenario_{FORECAST_ID}.parquet"
+    assert av2_source.find_units(parquet) == [parquet]
+    by_file = av2_source.read_unit(parquet)
+    assert by_file.agent_ids.tolist() == log.agent_ids.tolist()
+    np.testing.assert_array_equal(by_file.states, log.states)
+    report = convert_dataset("av2", parquet, tmp_path / "ds")
+    assert report.scenarios == 1 and not report.skipped
+    s_folder, s_log, _ = sensor
+    for f in (s_folder / "annotations.feather", next((s_folder / "map").glob("log_map_archive_*.json"))):
+        np.testing.assert_array_equal(av2_source.read_unit(f).states, s_log.states)
+
+
+def test_a_bad_file_is_named_not_its_folder(tmp_path):
+    folder = real_path("av2", "forecasting", FORECAST_ID)
+    bad = tmp_path / FORECAST_ID
+    shutil.copytree(folder, bad)
+    parquet = bad / f"scenario_{FORECAST_ID}.parquet"
+    table = pq.read_table(parquet)
+    i = table.column_names.index("position_x")
+    pq.write_table(table.set_column(i, "position_x", table.column(i).cast(pa.string())), parquet)
+    with pytest.raises(InputError, match="column position_x: string values, expected numbers") as e:
+        av2_source.read_unit(parquet)
+    assert str(e.value).startswith(f"{parquet}: ")
+    stray = bad / "README.txt"
+    stray.write_text("notes")
+    with pytest.raises(InputError, match="not an AV2 input") as e:
+        av2_source.read_unit(stray)
+    assert str(e.value).startswith(f"{stray}: ")

@@ -214,3 +214,115 @@ def test_folder_with_good_and_bad_files(tmp_path):
     assert report.scenarios == 2 and report.converted == 2
     assert [(p.name, "disallowed global io.open" in r) for p, r in report.skipped] == [("sd_evil.pkl", True)]
     assert not marker.exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# what real ScenarioNet files hold, and what the unpickler may allocate
+
+
+@pytest.mark.parametrize("protocol", [2, 4, 5])
+def test_waymo_derived_file_with_defaultdict_converts(tmp_path, protocol):
+    """ScenarioNet's Waymo converter writes summaries as defaultdict(int, ...)."""
+    import collections
+
+    from malformed_corpus import sn_scenario
+
+    d = sn_scenario("waymo-derived")
+    d["metadata"]["coordinate"] = "waymo"
+    d["metadata"]["number_summary"] = {
+        "num_moving_objects_each_type": collections.defaultdict(int, {"VEHICLE": 1}),
+        "object_types": {"VEHICLE", "PEDESTRIAN"},
+    }
+    d["metadata"]["object_summary"] = collections.defaultdict(dict, {"ego": {"type": "VEHICLE"}})
+    path = tmp_path / "sd_waymo_1.pkl"
+    path.write_bytes(pickle.dumps(d, protocol=protocol))
+    raw = scenarionet.load(path)
+    counts = raw["metadata"]["number_summary"]["num_moving_objects_each_type"]
+    assert type(counts) is collections.defaultdict and counts.default_factory is int
+    assert counts["VEHICLE"] == 1 and counts["CYCLIST"] == 0
+    assert type(raw["tracks"]["ego"]["state"]["position"]) is np.ndarray  # not a loading subtype
+    (s,), _ = scenarios_from_log(scenarionet.read_file(path))
+    assert s.scenario_id == "waymo-derived"
+
+
+@pytest.mark.parametrize("factory", [int, float, str, bool, list, dict, set, tuple, bytes])
+def test_defaultdict_of_each_builtin_factory(factory):
+    import collections
+
+    for protocol in (0, 2, 4, 5):
+        out = safe_loads(pickle.dumps(collections.defaultdict(factory, {"k": factory()}), protocol=protocol))
+        assert out.default_factory is factory and out["missing"] == factory()
+
+
+@pytest.mark.parametrize(
+    "payload, message",
+    [
+        (b"\x80\x02cnumpy\nndarray\n(J\x00\xca\x9a;\x85tR.", "numpy.ndarray may not be called"),
+        (b"\x80\x02cbuiltins\nstr\n(K\x01tR.", "builtins.str may not be called"),
+        (b"\x80\x02ccollections\ndefaultdict\ncnumpy.core.multiarray\nscalar\n\x85R.", "not a builtin type"),
+        (b"\x80\x02cbuiltins\nbytes\n(J\x00\xca\x9a;tR.", r"bytes\(\) would allocate 1000000000 bytes"),
+        (b"\x80\x02cbuiltins\nset\n(cbuiltins\nrange\n(J\x00\x00\x10\x00tRtR.", "would allocate"),
+    ],
+    ids=["ndarray-called", "str-called", "defaultdict-scalar", "bytes-1gb", "set-range"],
+)
+def test_unpickler_refuses_calls_and_oversize_requests(payload, message):
+    with pytest.raises(UnsafePickleError, match=message):
+        safe_loads(payload)
+
+
+def test_allocation_budget_grows_with_the_file():
+    from int2planner.sources.safe_pickle import ALLOC_FACTOR, ALLOC_SLACK, budget_for
+
+    assert budget_for(1000) == ALLOC_FACTOR * 1000 + ALLOC_SLACK
+    small = pickle.dumps(bytearray(100_000), protocol=2)  # counted: 100 kB in a ~100 kB pickle
+    assert safe_loads(small) == bytearray(100_000)
+    ask = b"\x80\x02cbuiltins\nbytearray\nJ\x00\x00\x20\x00\x85R."  # bytearray(2 MiB) in 29 bytes
+    with pytest.raises(UnsafePickleError, match="bytearray"):
+        safe_loads(ask)
+    padded = ask[:2] + b"N0" * (1 << 16) + ask[2:]  # the same call in a 128 kB file: within budget
+    assert len(safe_loads(padded)) == 2 << 20
+
+
+def test_numpy_arrays_of_every_protocol_come_back_plain():
+    arrays = {
+        "f": np.arange(12.0).reshape(3, 4),
+        "fortran": np.asfortranarray(np.arange(6).reshape(2, 3)),
+        "obj": np.array([np.arange(2), "x", None], dtype=object),
+        "empty": np.zeros((0, 3), np.float32),
+        "str": np.array(["lane", "edge"]),
+    }
+    for protocol in range(6):
+        out = safe_loads(pickle.dumps(arrays, protocol=protocol))
+        for k, v in arrays.items():
+            assert type(out[k]) is np.ndarray and out[k].dtype == v.dtype and out[k].shape == v.shape
+        np.testing.assert_array_equal(out["fortran"], arrays["fortran"])
+        assert type(out["obj"][0]) is np.ndarray
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda d: d.update(map_features=list(d["map_features"].values())), "map_features: a list"),
+        (
+            lambda d: next(f for f in d["map_features"].values() if "polyline" in f).update(
+                polyline=np.zeros(7)
+            ),
+            "polyline: shape (7,)",
+        ),
+        (
+            lambda d: d["tracks"]["ego"]["state"]["position"].__setitem__((30, 1), np.nan),
+            "tracks['ego'] state position: NaN at index (30, 1)",
+        ),
+    ],
+    ids=["map-features-list", "polyline-1d", "ego-nan"],
+)
+def test_real_scene_mutated_names_the_field(tmp_path, capsys, mutate, message):
+    from int2planner.cli import main
+
+    raw = scenarionet.load(real_path("scenarionet", "sd_nuscenes_v1.0-mini_scene-1100.pkl"))
+    mutate(raw)
+    bad = tmp_path / "sd_bad.pkl"
+    bad.write_bytes(pickle.dumps(raw, protocol=4))
+    assert main(["convert", "scenarionet", str(bad), "--out", str(tmp_path / "ds")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(bad) in err and message in err and "Traceback" not in err

@@ -235,3 +235,26 @@ def test_real_record_known_values(tmp_path):
     fut = s.ego_states[20:, :2]
     d = np.min(np.linalg.norm(fut[:, None] - line[None], axis=-1), axis=1)
     assert d.max() < 2.0
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), 1e300], ids=["nan", "inf", "1e300"])
+def test_real_record_with_a_bad_ego_position_names_the_field(tmp_path, capsys, value):
+    """The real record with the ego's x at step 20 patched: exit 2, one line, no warnings."""
+    import warnings
+
+    from int2planner.cli import main
+
+    src = real_path("waymo", "womd_scenario_input.tfrecord")
+    (payload,) = list(tfrecord.iter_records(src))
+    (log,) = list(waymo.read_file(src))
+    x = struct.pack("<d", log.states[log.ego_index, 20, 0])
+    assert payload.count(x) == 1
+    bad = tmp_path / "bad.tfrecord"
+    tfrecord.write_records(bad, [payload.replace(x, struct.pack("<d", value))])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a numpy RuntimeWarning would fail the conversion
+        assert main(["convert", "waymo", str(bad), "--out", str(tmp_path / "ds")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(bad) in err
+    assert f"tracks[{log.ego_index}] (id 2893) states center_x/center_y" in err and "at index (20, 0)" in err
+    assert not (tmp_path / "ds").exists()

@@ -22,6 +22,13 @@ time stamps, in a metric world frame, with the map already a :class:`MapData`), 
 4. **Route and tags.** The ego's primary route is recovered by matching its logged future to the
    lane graph (:mod:`int2planner.scenario.matching`); scenario types come from
    :func:`int2planner.scenario.tags.tag_scenario`.
+
+**Plausibility.** Adapters check their source fields with :func:`check_values` and
+:func:`check_timestamps` (so that an error names the file and the field), and
+:func:`scenarios_from_log` checks the :class:`RawLog` again with :func:`check_log`: time stamps
+finite, strictly increasing and at most :data:`MAX_STEP_S` apart; positions and map points finite
+and within :data:`MAX_COORD_M`; speeds within :data:`MAX_SPEED_MPS`; box sizes within
+``(0, MAX_SIZE_M]``. Invalid steps are not checked (sources write anything there).
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from int2planner.errors import InputError
 from int2planner.geometry import wrap_angle
 from int2planner.scenario.containers import AgentTracks, MapData, Scenario, TrafficLights
 from int2planner.scenario.lanegraph import LaneGraph
@@ -43,6 +51,26 @@ FUTURE_STEPS = 80  # 8 s
 WINDOW_STEPS = HISTORY_STEPS + 1 + FUTURE_STEPS
 MIN_FUTURE_STEPS = 30  # 3 s: below this a log gives no scenario
 RATE_TOLERANCE_S = 0.01
+
+# Plausibility bounds (module docstring): far beyond any real log, well inside float32/float64.
+MAX_COORD_M = 1e8  # |x|, |y| of agents and map points (UTM northings stay below 1e7)
+MAX_SPEED_MPS = 1e4
+MAX_HEADING_RAD = 1e4  # headings are wrapped; this only refuses garbage such as 1e300
+MAX_SIZE_M = 100.0  # box length / width
+MAX_STEP_S = 2.0  # between consecutive time stamps; resampling to 10 Hz stays linear in the log
+MAX_STEPS = 100_000  # time stamps per log (almost 3 h at 10 Hz)
+MAX_AGENT_STEPS = 10_000_000  # agents x time stamps of one log (its states: 400 MB as float64)
+
+
+def check_agent_steps(agents: int, steps: int, where: str) -> None:
+    """Raise :class:`InputError` before a log of ``agents`` x ``steps`` states is allocated when it
+    would exceed :data:`MAX_AGENT_STEPS`."""
+    if agents * steps > MAX_AGENT_STEPS:
+        raise InputError(
+            f"{where}: {agents} agents x {steps} time stamps, more than the {MAX_AGENT_STEPS} "
+            "agent states a log may hold"
+        )
+
 
 # Box sizes [m] (length, width) for sources that give none (AV2 motion forecasting). Vehicle and
 # cyclist sizes are the ones av2's own scenario visualisation assumes.
@@ -87,6 +115,130 @@ class RawLog:
     @property
     def num_steps(self) -> int:
         return int(self.states.shape[1])
+
+
+def _where(index: tuple[int, ...]) -> str:
+    return f"index {index[0]}" if len(index) == 1 else f"index ({', '.join(map(str, index))})"
+
+
+def check_values(
+    values: np.ndarray, where: str, limit: float, unit: str = "", mask: np.ndarray | None = None
+) -> None:
+    """Raise :class:`InputError` ``"<where>: ..."`` unless ``values`` are finite with ``|v| <= limit``.
+
+    ``mask`` (shaped like the leading axes of ``values``) selects the entries that are checked,
+    e.g. the valid steps of a track. ``where`` names the file and the field."""
+    v = np.asarray(values, np.float64)
+    bad = ~np.isfinite(v) | (np.abs(np.nan_to_num(v)) > limit)
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        bad &= m.reshape(m.shape + (1,) * (v.ndim - m.ndim))
+    if not bad.any():
+        return
+    index = tuple(int(i) for i in np.argwhere(bad)[0])
+    x = float(v[index])
+    what = "NaN" if np.isnan(x) else f"{x:.6g}" if np.isinf(x) else f"{x:.6g}, beyond ±{limit:g}{unit}"
+    raise InputError(f"{where}: {what} at {_where(index)}")
+
+
+Dim = int | tuple[int, ...] | None
+
+
+def as_numbers(value: object, where: str, shape: tuple[Dim, ...] | None = None) -> np.ndarray:
+    """``value`` as a float64 array, else :class:`InputError` ``"<where>: ..."``.
+
+    ``shape`` (optional) gives each axis: an int, a tuple of allowed sizes, or None for any."""
+    if isinstance(value, str | bytes | dict) or value is None:
+        raise InputError(f"{where}: a {type(value).__name__}, expected an array of numbers")
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError, OverflowError) as e:
+        raise InputError(f"{where}: not an array of numbers ({e})") from None
+    if arr.dtype.kind not in "biuf":
+        raise InputError(f"{where}: values of type {arr.dtype}, expected numbers")
+    if shape is not None:
+        ok = arr.ndim == len(shape) and all(
+            d is None or (arr.shape[i] in d if isinstance(d, tuple) else arr.shape[i] == d)
+            for i, d in enumerate(shape)
+        )
+        if not ok:
+            want = ", ".join(
+                "any" if d is None else " or ".join(map(str, d)) if isinstance(d, tuple) else str(d)
+                for d in shape
+            )
+            raise InputError(f"{where}: shape {arr.shape}, expected ({want})")
+    return arr.astype(np.float64)
+
+
+def check_timestamps(t: np.ndarray, where: str) -> np.ndarray:
+    """``t`` as float64 seconds after checking it is a usable time base; else :class:`InputError`.
+
+    At least 2 and at most :data:`MAX_STEPS` finite stamps, strictly increasing, consecutive ones
+    at most :data:`MAX_STEP_S` apart."""
+    t = np.asarray(t, np.float64)
+    if t.ndim != 1:
+        raise InputError(f"{where}: expected a 1-D sequence of time stamps, got shape {t.shape}")
+    if not 2 <= len(t) <= MAX_STEPS:
+        raise InputError(f"{where}: {len(t)} time stamp(s), expected 2 to {MAX_STEPS}")
+    check_values(t, where, 1e12, " s")
+    d = np.diff(t)
+    back = np.flatnonzero(d <= 0)
+    if back.size:
+        k = int(back[0]) + 1
+        raise InputError(
+            f"{where}: timestamps not strictly increasing at index {k} ({t[k]:.9g} after {t[k - 1]:.9g})"
+        )
+    jump = np.flatnonzero(d > MAX_STEP_S)
+    if jump.size:
+        k = int(jump[0]) + 1
+        raise InputError(
+            f"{where}: timestamps jump by {d[k - 1]:.6g} s at index {k} "
+            f"(at most {MAX_STEP_S:g} s between steps)"
+        )
+    return t
+
+
+def check_log(log: RawLog) -> None:
+    """Raise ``ValueError`` naming the :class:`RawLog` field when ``log`` is not usable.
+
+    Adapters check their source fields first (with the file's field names); this is the last
+    guard before windowing, so that no adapter can hand NaNs or mismatched shapes on."""
+    try:
+        t = check_timestamps(log.timestamps_s, "timestamps_s")
+        n = len(t)
+        states, valid = np.asarray(log.states), np.asarray(log.valid)
+        if states.ndim != 3 or states.shape[1:] != (n, len(AgentState)) or not len(states):
+            raise InputError(f"states: shape {states.shape}, expected (agents >= 1, {n}, {len(AgentState)})")
+        num = len(states)
+        if valid.shape != (num, n) or valid.dtype != bool:
+            raise InputError(f"valid: shape {valid.shape} {valid.dtype}, expected ({num}, {n}) bool")
+        for name, arr in (("agent_ids", log.agent_ids), ("agent_types", log.agent_types)):
+            if np.shape(arr) != (num,):
+                raise InputError(f"{name}: shape {np.shape(arr)}, expected ({num},)")
+        if not 0 <= log.ego_index < num:
+            raise InputError(f"ego_index: {log.ego_index}, expected in [0, {num})")
+        check_values(states[..., : AgentState.Y + 1], "states (x, y)", MAX_COORD_M, " m", valid)
+        check_values(states[..., AgentState.HEADING], "states (heading)", MAX_HEADING_RAD, " rad", valid)
+        check_values(states[..., AgentState.VX :], "states (velocity)", MAX_SPEED_MPS, " m/s", valid)
+        for name, arr in (("length", log.length), ("width", log.width)):
+            a = np.asarray(arr, np.float64)
+            if a.shape != (num,):
+                raise InputError(f"{name}: shape {a.shape}, expected ({num},)")
+            check_values(a, name, MAX_SIZE_M, " m")
+            if (a <= 0).any():
+                raise InputError(f"{name}: {a.min():.6g} at index {int(np.argmin(a))}, expected > 0")
+        if log.tl_states is not None and np.shape(log.tl_states)[1:] != (n,):
+            raise InputError(f"tl_states: shape {np.shape(log.tl_states)}, expected (lights, {n})")
+        m = log.map
+        for name, rag in (
+            ("map centerline", m.centerline),
+            ("map left_boundary", m.left_boundary),
+            ("map right_boundary", m.right_boundary),
+            ("map area_polygons", m.area_polygons),
+        ):
+            check_values(rag.values, name, MAX_COORD_M, " m")
+    except InputError as e:
+        raise ValueError(str(e)) from None
 
 
 def velocity_from_positions(xy: np.ndarray, valid: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -197,7 +349,10 @@ def plan_windows(ego_valid: np.ndarray, stride: int | None = None) -> tuple[list
 def scenarios_from_log(
     log: RawLog, stride: int | None = None, graph: LaneGraph | None = None
 ) -> tuple[list[Scenario], str | None]:
-    """Cut ``log`` into contract scenarios; returns (scenarios, reason when there are none)."""
+    """Cut ``log`` into contract scenarios; returns (scenarios, reason when there are none).
+
+    Raises ``ValueError`` when the log fails :func:`check_log`."""
+    check_log(log)
     log = resample_to_10hz(log)
     ego_valid = log.valid[log.ego_index]
     starts, length = plan_windows(ego_valid, stride)

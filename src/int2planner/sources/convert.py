@@ -5,22 +5,39 @@ many. Inputs are converted in batches (one TFRecord file, or up to :data:`FILES_
 AV2 folders / ScenarioNet pickles); each batch is one unit of the :class:`DatasetWriter`, so an
 interrupted run resumes at the first unfinished batch when rerun with the same arguments and the
 same SRC content. A batch writes one shard per scenario length ``T`` (see
-:mod:`int2planner.sources.common`: Waymo's scenarios are 91 steps, the others 101).
+:mod:`int2planner.sources.common`: Waymo's scenarios are 91 steps, the others 101), then a
+marker (an empty shard record) whose unit names the batch and records what it did: scenarios
+written, inputs converted, inputs skipped with their reasons.
+
+**Resuming** checks what is on disk before anything is skipped (:func:`repair_for_resume`): a
+batch counts as done only when its marker is there and every shard it lists is present, readable
+and holds the scenarios its marker says; any other batch is redone, its records replaced by empty
+placeholders (so that shard file names are never reused) and its files removed. The manifest's
+counts (scenarios, types, splits) and its maps are rebuilt from the shards kept, so a resumed run
+ends with what an uninterrupted one writes, never counting a scenario twice.
 
 Bad input: with a single input, an unreadable file raises :class:`InputError` naming it. With a
 folder, each bad file is skipped and listed in the report (and the manifest) with its reason, and
-the rest still converts; a folder with nothing convertible raises :class:`InputError`.
+the rest still converts; a folder with nothing convertible raises :class:`InputError`. Any failure
+while reading one input counts as that input's failure: errors that are not an
+:class:`InputError` are reported as ``internal error: <type>: <message>``. Reasons are one line.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
+import os
+import re
 import shutil
+import tempfile
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from int2planner.errors import InputError
 from int2planner.scenario.containers import Scenario
@@ -37,7 +54,10 @@ from int2planner.store import DatasetWriter
 
 KINDS = ("av2", "waymo", "scenarionet")
 FILES_PER_BATCH = 64
-CONVERTER_VERSION = 1
+CONVERTER_VERSION = 2  # 2: batch markers record what the batch did; inputs checked field by field
+MANIFEST = "manifest.json"
+_DONE = "done:"  # a batch marker's unit: "<batch key>#done:<json>"; its shards: "<batch key>#T<steps>"
+_SHARD_MEMBERS = ("scenario_id", "split", "types", "map_id", "origin", "agent_offsets", "agent_states")
 _SPLIT_NAMES = {
     "train": "train",
     "training": "train",
@@ -107,12 +127,36 @@ def _batches(kind: str, units: list[Path]) -> list[list[Path]]:
 
 
 def _batch_key(kind: str, batch: list[Path], root: Path) -> str:
+    """The batch's unit name; it holds no ``#`` (which separates it from a shard's suffix)."""
     rel = "\n".join(str(p.relative_to(root)) if p.is_relative_to(root) else str(p) for p in batch)
-    return f"{kind}:{batch[0].name}+{len(batch)}:{hashlib.sha1(rel.encode()).hexdigest()[:12]}"
+    digest = hashlib.sha1(rel.encode("utf-8", "surrogateescape")).hexdigest()[:12]
+    return f"{kind}:{batch[0].name.replace('#', '_')}+{len(batch)}:{digest}"
+
+
+def _one_line(text: str, limit: int = 2000) -> str:
+    """``text`` as one printable line (control characters and undecodable bytes escaped)."""
+    text = re.sub(r"[\x00-\x1f\x7f]+", " ", text).strip()
+    text = text.encode("utf-8", "backslashreplace").decode("utf-8")
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def convert_unit(kind: str, unit: Path, stride: int | None = None) -> tuple[list[Scenario], bool]:
-    """Scenarios of one input; (scenarios, whether any log was resampled). Raises InputError."""
+    """Scenarios of one input; (scenarios, whether any log was resampled).
+
+    Raises :class:`InputError` naming the input for any failure to read or convert it; a failure
+    that is not an :class:`InputError` is labelled ``internal error``."""
+    try:
+        return _convert_unit(kind, unit, stride)
+    except InputError as e:
+        message = str(e)
+    except Exception as e:  # one input must not abort a conversion, whatever it makes the code do
+        message = f"internal error: {type(e).__name__}: {e}"
+    if str(unit) not in message:
+        message = f"{unit}: {message}"
+    raise InputError(_one_line(message)) from None
+
+
+def _convert_unit(kind: str, unit: Path, stride: int | None) -> tuple[list[Scenario], bool]:
     adapter = _adapter(kind)
     out: list[Scenario] = []
     resampled = False
@@ -162,50 +206,75 @@ def convert_dataset(
         "resampling": "linear to 10 Hz where the source rate differs; traffic lights hold",
     }
     fresh = not out.exists() or (out.is_dir() and not any(out.iterdir()))
+    try:
+        return _convert_all(kind, src, out, units, root, settings, ready, fresh, overwrite, stride)
+    except OSError as e:  # the output side (disk full, permissions): what was written is kept
+        raise InputError(f"--out {out}: cannot write ({e.strerror or e}); rerun to resume") from None
+
+
+def _convert_all(
+    kind: str,
+    src: Path,
+    out: Path,
+    units: list[Path],
+    root: Path,
+    settings: dict[str, Any],
+    ready: dict[Path, tuple[list[Scenario], bool]],
+    fresh: bool,
+    overwrite: bool,
+    stride: int | None,
+) -> ConvertReport:
+    seen_ids = set() if overwrite else repair_for_resume(out, kind, settings)
     writer = DatasetWriter(out, source=kind, settings=settings, overwrite=overwrite)
     report = ConvertReport()
     resampled_logs = 0
-    done = writer.done_units
-    seen_ids: set[str] = set()
+    markers = _markers(writer.done_units)
     for batch in _batches(kind, units):
         key = _batch_key(kind, batch, root)
-        if key in done:
-            report.converted += len(batch)
+        if key in markers:
+            info = markers[key]
+            report.converted += int(info["converted"])
+            report.skipped.extend((Path(p), str(r)) for p, r in info["skipped"])
             continue
+        converted, skipped = 0, []
         by_steps: dict[int, tuple[list[Scenario], list[str]]] = {}
         for unit in batch:
             try:
                 scenarios, resampled = ready.pop(unit) if unit in ready else convert_unit(kind, unit, stride)
             except InputError as e:
-                report.skipped.append((unit, _reason(str(e), unit)))
+                skipped.append((unit, _reason(str(e), unit)))
                 continue
             dup = [s.scenario_id for s in scenarios if s.scenario_id in seen_ids]
             if dup:
-                report.skipped.append((unit, f"duplicate scenario id {dup[0]!r}"))
+                skipped.append((unit, f"duplicate scenario id {dup[0]!r}"))
                 continue
             seen_ids.update(s.scenario_id for s in scenarios)
             resampled_logs += int(resampled)
-            report.converted += 1
+            converted += 1
             split = split_of(unit, root)
             for s in scenarios:
                 group = by_steps.setdefault(s.agents.num_steps, ([], []))
                 group[0].append(s)
                 group[1].append(split)
+        written = 0  # (repair_for_resume left no shard of a batch without its marker)
         for steps, (scenarios, splits) in sorted(by_steps.items()):
-            unit_key = f"{key}#T{steps}"
-            if unit_key in done:
-                continue
-            writer.write_shard(scenarios, splits, unit=unit_key)  # each log's map goes inside the shard
-        writer.write_shard([], [], unit=key)
+            writer.write_shard(scenarios, splits, unit=f"{key}#T{steps}")  # each log's map goes inside
+            written += len(scenarios)
+        info = {"scenarios": written, "converted": converted, "skipped": [[str(p), r] for p, r in skipped]}
+        writer.write_shard([], [], unit=f"{key}#{_DONE}{json.dumps(info, sort_keys=True)}")
+        report.converted += converted
+        report.skipped.extend(skipped)
     if report.converted == 0:
         _discard(out, fresh)
         first = f" (first: {report.skipped[0][0]}: {report.skipped[0][1]})" if report.skipped else ""
-        raise InputError(f"SRC {src}: nothing convertible, {len(report.skipped)} input(s) skipped{first}")
+        raise InputError(
+            _one_line(f"SRC {src}: nothing convertible, {len(report.skipped)} input(s) skipped{first}")
+        )
     future_counts: Counter[str] = Counter()
     for rec in writer.shards:
-        if "#T" in rec.unit:
-            steps = int(rec.unit.rsplit("#T", 1)[1])
-            future_counts[str(steps - HISTORY_STEPS - 1)] += rec.scenarios
+        _, sep, suffix = rec.unit.partition("#")
+        if sep and rec.file and re.fullmatch(r"T\d+", suffix):
+            future_counts[str(int(suffix[1:]) - HISTORY_STEPS - 1)] += rec.scenarios
     report.scenarios = writer.num_scenarios
     report.manifest = writer.finish(
         extra={
@@ -220,6 +289,133 @@ def convert_dataset(
         }
     )
     return report
+
+
+def _markers(units: set[str]) -> dict[str, dict[str, Any]]:
+    """Batch key -> what the batch did, from the markers among ``units``."""
+    out: dict[str, dict[str, Any]] = {}
+    for unit in units:
+        key, sep, suffix = unit.partition("#")
+        if sep and suffix.startswith(_DONE):
+            try:
+                info = json.loads(suffix[len(_DONE) :])
+                out[key] = {
+                    "scenarios": int(info["scenarios"]),
+                    "converted": int(info["converted"]),
+                    "skipped": [(str(p), str(r)) for p, r in info["skipped"]],
+                }
+            except (ValueError, KeyError, TypeError):
+                continue  # not one of ours: the batch is redone
+    return out
+
+
+def _shard_contents(path: Path) -> tuple[list[str], list[str], list[str], dict[str, str]] | None:
+    """(scenario ids, splits, types, inline maps: id -> prefix) of a shard file; None when the
+    file is missing, unreadable or lacks a member every shard has."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if any(m not in z.files for m in _SHARD_MEMBERS):
+                return None
+            ids = [str(x) for x in z["scenario_id"].tolist()]
+            splits = [str(x) for x in z["split"].tolist()]
+            types = [str(x) for x in z["types"].tolist()]
+            maps = {str(z[k]): k[: -len("map_id")] for k in z.files if re.fullmatch(r"map\d+\.map_id", k)}
+    except Exception:  # a damaged file: whatever numpy or zipfile raise
+        return None
+    if not len(ids) == len(splits) == len(types):
+        return None
+    return ids, splits, types, maps
+
+
+def repair_for_resume(out: Path, kind: str, settings: dict[str, Any]) -> set[str]:
+    """Make an unfinished conversion in ``out`` safe to resume; returns the scenario ids kept.
+
+    A batch is kept when its marker is there and every shard it lists reads back with the number
+    of scenarios recorded; the records of any other batch become empty placeholders (unit
+    ``dropped:<position>``, so that the writer never reuses a shard file name) and their files are
+    removed. Counts and maps are rebuilt from the shards kept. Does nothing unless ``out`` holds
+    an unfinished dataset of the same ``kind`` and ``settings`` (the writer judges the rest)."""
+    path = out / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return set()
+    normal = json.loads(json.dumps(settings))
+    if (
+        not isinstance(manifest, dict)
+        or manifest.get("complete") is not False
+        or manifest.get("source") != kind
+        or manifest.get("settings") != normal
+        or not isinstance(manifest.get("shards"), list)
+    ):
+        return set()
+    records: list[dict[str, Any]] = manifest["shards"]
+    contents: dict[int, tuple[list[str], list[str], list[str], dict[str, str]] | None] = {}
+    batches: dict[str, list[int]] = {}
+    for i, rec in enumerate(records):
+        key, sep, _ = str(rec.get("unit", "")).partition("#")
+        if sep:
+            batches.setdefault(key, []).append(i)
+        if rec.get("file"):
+            contents[i] = _shard_contents(out / str(rec["file"]))
+    markers = _markers({str(r.get("unit", "")) for r in records})
+    keep: set[int] = {i for i, rec in enumerate(records) if not str(rec.get("unit", "")).count("#")}
+    for key, members in batches.items():
+        counts = []  # scenarios per shard of the batch, -1 for a shard that does not read back as listed
+        for i in members:
+            if records[i].get("file"):
+                found = contents[i]
+                good = found is not None and len(found[0]) == records[i].get("scenarios")
+                counts.append(len(found[0]) if good and found is not None else -1)
+        if key in markers and -1 not in counts and sum(counts) == markers[key]["scenarios"]:
+            keep.update(members)
+    new_records, dropped, ids = [], [], set()
+    types: Counter[str] = Counter()
+    splits: Counter[str] = Counter()
+    maps = {m: ref for m, ref in manifest.get("maps", {}).items() if "#" not in ref and (out / ref).is_file()}
+    for i, rec in enumerate(records):
+        if i not in keep:
+            new_records.append({"file": "", "scenarios": 0, "unit": f"dropped:{i}"})
+            if rec.get("file"):
+                dropped.append(out / str(rec["file"]))
+            continue
+        new_records.append(rec)
+        found = contents.get(i)
+        if found is not None:
+            sids, sp, ty, inline = found
+            ids.update(sids)
+            splits.update(sp)
+            types.update(t for row in ty for t in row.split(",") if t)
+            maps.update({m: f"{rec['file']}#{prefix}" for m, prefix in inline.items()})
+    repaired = {
+        **manifest,
+        "scenarios": sum(int(r["scenarios"]) for r in new_records),
+        "types": dict(sorted(types.items())),
+        "splits": dict(sorted(splits.items())),
+        "maps": maps,
+        "shards": new_records,
+    }
+    if repaired != manifest:
+        _write_json(path, repaired)
+    for f in dropped:
+        f.unlink(missing_ok=True)
+    for f in (out / "shards").glob(".*.tmp"):  # left by a writer killed mid-write
+        f.unlink(missing_ok=True)
+    return ids
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` atomically (temporary sibling, fsync, rename)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(json.dumps(data, indent=1).encode())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _reason(message: str, unit: Path) -> str:

@@ -30,7 +30,6 @@ Conversion:
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +37,23 @@ import numpy as np
 
 from int2planner.errors import InputError
 from int2planner.geometry import wrap_angle
+from int2planner.scenario.containers import MapData
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind
-from int2planner.sources.common import DEFAULT_SIZE_M, RawLog, light_state_from_name
+from int2planner.sources.common import (
+    DEFAULT_SIZE_M,
+    MAX_COORD_M,
+    MAX_HEADING_RAD,
+    MAX_SIZE_M,
+    MAX_SPEED_MPS,
+    MAX_STEP_S,
+    MAX_STEPS,
+    RawLog,
+    as_numbers,
+    check_agent_steps,
+    check_timestamps,
+    check_values,
+    light_state_from_name,
+)
 from int2planner.sources.mapbuild import (
     DEFAULT_HALF_WIDTH_M,
     MAX_HALF_WIDTH_M,
@@ -74,18 +88,26 @@ def find_units(src: Path) -> list[Path]:
     return sorted(p for p in src.rglob("*.pkl") if p.is_file() and p.name not in INDEX_FILES)
 
 
+MAX_FILE_BYTES = 1 << 30  # a ScenarioNet scenario is a few MB (nuPlan ones some tens)
+
+
 def load(path: Path) -> dict[str, Any]:
     """The scenario dict of one pickle, through the restricted unpickler."""
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise InputError(f"{path}: {size} bytes, larger than any ScenarioNet scenario ({MAX_FILE_BYTES})")
         data = safe_load(path)
     except UnsafePickleError as e:
         raise InputError(
             f"{path}: refused to unpickle ({e}); only numpy arrays and containers are allowed"
         ) from None
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError) as e:
-        raise InputError(f"{path}: not a readable pickle ({type(e).__name__}: {e})") from None
     except OSError as e:
         raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
+    except InputError:
+        raise
+    except Exception as e:  # a malformed pickle can make the unpickler raise nearly anything
+        raise InputError(f"{path}: not a readable pickle ({type(e).__name__}: {e})") from None
     if not isinstance(data, dict):
         raise InputError(f"{path}: not a ScenarioNet scenario (a {type(data).__name__}, expected a dict)")
     return data
@@ -97,9 +119,56 @@ def _get(d: dict, key: str, path: Path, where: str = "") -> Any:
     return d[key]
 
 
+def _dict(value: Any, path: Path, where: str) -> dict:
+    if not isinstance(value, dict):
+        raise InputError(f"{path}: {where}: a {type(value).__name__}, expected a dict")
+    return value
+
+
+def _text(value: Any, path: Path, where: str) -> str:
+    """An id or name: a string or an integer (numpy ones included), valid UTF-8 text."""
+    if isinstance(value, bool) or not isinstance(value, str | int | np.str_ | np.integer):
+        raise InputError(f"{path}: {where}: a {type(value).__name__}, expected a string or an integer")
+    text = str(value)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"{path}: {where}: {text!r} is not valid text") from None
+    if not text:
+        raise InputError(f"{path}: {where}: empty")
+    return text
+
+
+def _number(value: Any, path: Path, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InputError(f"{path}: {where}: a {type(value).__name__}, expected a number")
+    return float(value)
+
+
+def _index(value: Any, path: Path, where: str) -> int:
+    """A point index (Waymo-derived files write them as strings)."""
+    try:
+        if isinstance(value, bool) or not isinstance(value, str | int | np.integer):
+            raise ValueError
+        return int(value)
+    except ValueError:
+        raise InputError(f"{path}: {where}: {value!r}, expected an integer") from None
+
+
+def _points(value: Any, path: Path, where: str) -> np.ndarray:
+    """(p, 2) x, y of a polyline / polygon given as (p, 2) or (p, 3) coordinates."""
+    arr = as_numbers(value, f"{path}: {where}")
+    if arr.size == 0:
+        return np.zeros((0, 2))
+    pts = as_numbers(arr, f"{path}: {where}", (None, (2, 3)))[:, :2]
+    check_values(pts, f"{path}: {where}", MAX_COORD_M, " m")
+    return pts
+
+
 def _agent_type(track: dict) -> AgentType:
     top = str(track.get("type", "")).upper()
-    original = str(track.get("metadata", {}).get("type", "")).lower()
+    meta = track.get("metadata")
+    original = str(meta.get("type", "")).lower() if isinstance(meta, dict) else ""
     if top == "VEHICLE":
         if "bus" in original:
             return AgentType.BUS
@@ -131,21 +200,24 @@ def _ids(value: Any) -> list[str]:
 
 
 def _boundary_half_widths(
-    center: np.ndarray, refs: Any, lines: dict[str, np.ndarray], sign: float
+    center: np.ndarray, refs: Any, lines: dict[str, np.ndarray], sign: float, path: Path, where: str
 ) -> np.ndarray:
     """Half widths from Waymo-style boundary references (list of dicts with index ranges)."""
     w = np.full(len(center), np.nan)
     if not isinstance(refs, list | tuple):
         return w
     nrm = normals(center) * sign
-    for ref in refs:
+    for k, ref in enumerate(refs):
         if not isinstance(ref, dict):
             continue
         line = lines.get(str(ref.get("boundary_feature_id", "")))
         if line is None or len(line) < 2:
             continue
-        lo = max(0, int(ref.get("lane_start_index", 0)))
-        hi = min(len(center) - 1, int(ref.get("lane_end_index", len(center) - 1)))
+        lo = max(0, _index(ref.get("lane_start_index", 0), path, f"{where}[{k}] lane_start_index"))
+        hi = min(
+            len(center) - 1,
+            _index(ref.get("lane_end_index", len(center) - 1), path, f"{where}[{k}] lane_end_index"),
+        )
         if hi < lo:
             continue
         q, dist = project_points(center[lo : hi + 1], line)
@@ -155,47 +227,57 @@ def _boundary_half_widths(
     return w
 
 
-def _speed_limit(f: dict) -> float:
+def _speed_limit(f: dict, path: Path, where: str) -> float:
     if f.get("speed_limit_kmh") is not None:
-        v = float(f["speed_limit_kmh"]) / 3.6
+        v = _number(f["speed_limit_kmh"], path, f"{where} speed_limit_kmh") / 3.6
     elif f.get("speed_limit_mph") is not None:
-        v = float(f["speed_limit_mph"]) * 0.44704
+        v = _number(f["speed_limit_mph"], path, f"{where} speed_limit_mph") * 0.44704
     else:
         return float("nan")
-    return v if np.isfinite(v) and v > 0 else float("nan")
+    return v if np.isfinite(v) and 0 < v < 1e3 else float("nan")
 
 
 def _read_map(features: dict, map_id: str, path: Path):
-    lines = {
-        str(k): dedupe(np.asarray(f["polyline"], np.float64)[:, :2])
-        for k, f in features.items()
-        if isinstance(f, dict)
-        and str(f.get("type", "")).startswith(("ROAD_LINE", "ROAD_EDGE"))
-        and f.get("polyline") is not None
-        and len(f["polyline"])
-    }
+    lines: dict[str, np.ndarray] = {}
     lanes: list[LaneSpec] = []
     areas: list[AreaSpec] = []
     has_links = False
     for fid, f in features.items():
-        if not isinstance(f, dict):
-            continue
-        ftype = str(f.get("type", ""))
+        where = f"map_features[{fid!r}]"
+        f = _dict(f, path, where)
+        ftype = f.get("type", "")
+        if not isinstance(ftype, str):
+            raise InputError(f"{path}: {where} type: a {type(ftype).__name__}, expected a string")
+        if ftype.startswith(("ROAD_LINE", "ROAD_EDGE")) and f.get("polyline") is not None:
+            line = _points(f["polyline"], path, f"{where} polyline")
+            if len(line):
+                lines[str(fid)] = dedupe(line)
+    for fid, f in features.items():
+        where = f"map_features[{fid!r}]"
+        ftype = f.get("type", "")
         if ftype == "CROSSWALK" and f.get("polygon") is not None:
             areas.append(
-                AreaSpec(f"crosswalk_{fid}", AreaKind.CROSSWALK, np.asarray(f["polygon"], np.float64)[:, :2])
+                AreaSpec(
+                    f"crosswalk_{fid}", AreaKind.CROSSWALK, _points(f["polygon"], path, f"{where} polygon")
+                )
             )
             continue
         if ftype not in LANE_TYPES or f.get("polyline") is None:
             continue
-        center = dedupe(np.asarray(f["polyline"], np.float64).reshape(len(f["polyline"]), -1)[:, :2])
+        lane_id = _text(fid, path, f"{where} (its id)")
+        center = dedupe(_points(f["polyline"], path, f"{where} polyline"))
         if len(center) < 2:
             continue
-        if f.get("polygon") is not None and len(f["polygon"]) >= 3:
-            hl, hr = ray_distances(center, np.asarray(f["polygon"], np.float64)[:, :2])
+        polygon = None if f.get("polygon") is None else _points(f["polygon"], path, f"{where} polygon")
+        if polygon is not None and len(polygon) >= 3:
+            hl, hr = ray_distances(center, polygon)
         else:
-            hl = _boundary_half_widths(center, f.get("left_boundaries"), lines, 1.0)
-            hr = _boundary_half_widths(center, f.get("right_boundaries"), lines, -1.0)
+            hl = _boundary_half_widths(
+                center, f.get("left_boundaries"), lines, 1.0, path, f"{where} left_boundaries"
+            )
+            hr = _boundary_half_widths(
+                center, f.get("right_boundaries"), lines, -1.0, path, f"{where} right_boundaries"
+            )
         hl, hr = fill_half_width(hl, DEFAULT_HALF_WIDTH_M), fill_half_width(hr, DEFAULT_HALF_WIDTH_M)
         left, right = offset_boundaries(center, hl, hr)
         succ, pred = _ids(f.get("exit_lanes")), _ids(f.get("entry_lanes"))
@@ -203,12 +285,12 @@ def _read_map(features: dict, map_id: str, path: Path):
         has_links |= bool(succ or pred or lnb or rnb)
         lanes.append(
             LaneSpec(
-                lane_id=str(fid),
+                lane_id=lane_id,
                 center=center,
                 left=left,
                 right=right,
                 kind=LANE_TYPES[ftype],
-                speed_limit=_speed_limit(f),
+                speed_limit=_speed_limit(f, path, where),
                 successors=succ,
                 predecessors=pred,
                 left_neighbor=lnb[0] if lnb else None,
@@ -220,73 +302,124 @@ def _read_map(features: dict, map_id: str, path: Path):
     try:
         return build_map(map_id, lanes, areas), not has_links
     except ValueError as e:
-        raise InputError(f"{path}: {e}") from None
+        raise InputError(f"{path}: map_features: {e}") from None
+
+
+def _timestamps(meta: dict, n: int, path: Path) -> np.ndarray:
+    if meta.get("ts") is not None:
+        ts = as_numbers(meta["ts"], f"{path}: metadata ts")
+        if ts.ndim != 1 or len(ts) != n:
+            raise InputError(
+                f"{path}: metadata ts: shape {ts.shape}, expected ({n},) (one stamp per step of 'length')"
+            )
+    else:
+        rate = _number(meta.get("sample_rate", 0.1), path, "metadata sample_rate")
+        if not 0 < rate <= MAX_STEP_S:
+            raise InputError(f"{path}: metadata sample_rate: {rate:g}, expected in (0, {MAX_STEP_S:g}] s")
+        ts = rate * np.arange(n)
+    return check_timestamps(ts, f"{path}: metadata ts")
+
+
+def _track(tid: str, tr: Any, n: int, path: Path) -> tuple[AgentType, np.ndarray, np.ndarray, np.ndarray]:
+    """(type, size (2,), states (n, S), valid (n,)) of one track, every field checked."""
+    where = f"tracks[{tid!r}]"
+    st = _dict(_get(_dict(tr, path, where), "state", path, f"{where} "), path, f"{where} state")
+
+    def field(key: str, shape: tuple, default: np.ndarray | None = None) -> np.ndarray:
+        if key not in st:
+            if default is None:
+                raise InputError(f"{path}: not a ScenarioNet scenario (no {where} state {key!r})")
+            return default
+        return as_numbers(st[key], f"{path}: {where} state {key}", shape)
+
+    ok = field("valid", (n,), np.ones(n)) > 0.5
+    pos = field("position", (n, (2, 3)))[:, :2]
+    head = field("heading", (n,)) if np.ndim(st.get("heading")) == 1 else field("heading", (n, 1))[:, 0]
+    vel = field("velocity", (n, 2), np.zeros((n, 2)))
+    check_values(pos, f"{path}: {where} state position", MAX_COORD_M, " m", ok)
+    check_values(head, f"{path}: {where} state heading", MAX_HEADING_RAD, " rad", ok)
+    check_values(vel, f"{path}: {where} state velocity", MAX_SPEED_MPS, " m/s", ok)
+    sizes = []
+    for key in ("length", "width"):
+        shape = (n,) if np.ndim(st.get(key, 0.0)) <= 1 else (n, 1)
+        sizes.append(field(key, shape, np.zeros(n)).reshape(n))
+    lw = np.stack(sizes, axis=1)
+    t = _agent_type(tr)
+    good = ok & (np.isfinite(lw) & (lw > 0) & (lw <= MAX_SIZE_M)).all(axis=1)
+    size = np.median(lw[good], axis=0) if good.any() else np.array(DEFAULT_SIZE_M[t])
+    if t.is_vehicle and size[1] > size[0]:
+        size = size[::-1]
+    s = np.zeros((n, len(AgentState)))
+    s[:, AgentState.X : AgentState.Y + 1] = pos
+    s[:, AgentState.HEADING] = wrap_angle(np.where(ok, head, 0.0))
+    s[:, AgentState.VX : AgentState.VY + 1] = vel
+    s[~ok] = 0.0
+    return t, size, s, ok
+
+
+def _lights(d: dict, map_data: MapData, n: int, path: Path) -> dict[int, np.ndarray]:
+    per_lane: dict[int, np.ndarray] = {}
+    states = d.get("dynamic_map_states")
+    if states is None:
+        return per_lane
+    for key, obj in _dict(states, path, "dynamic_map_states").items():
+        where = f"dynamic_map_states[{key!r}]"
+        obj = _dict(obj, path, where)
+        if str(obj.get("type", "TRAFFIC_LIGHT")) != "TRAFFIC_LIGHT":
+            continue
+        lane_ref = obj.get("lane")
+        lane = None if lane_ref is None else map_data.lane_index.get(str(lane_ref))
+        state = obj.get("state")
+        names = _dict(state, path, f"{where} state").get("object_state") if state is not None else None
+        if lane is None or names is None:
+            continue
+        if not isinstance(names, list | tuple | np.ndarray) or np.ndim(names) != 1:
+            raise InputError(f"{path}: {where} state object_state: a {type(names).__name__}, expected a list")
+        if len(names) != n:
+            continue
+        arr = np.array([int(light_state_from_name(str(x))) for x in names], np.int8)
+        per_lane[lane] = np.maximum(per_lane.get(lane, arr), arr)
+    return per_lane
 
 
 def read_file(path: Path) -> RawLog:
-    """One ScenarioNet scenario pickle as a :class:`RawLog`."""
+    """One ScenarioNet scenario pickle as a :class:`RawLog`; every field used is checked, and a
+    malformed one raises :class:`InputError` naming the file and the field."""
     d = load(path)
-    meta = _get(d, "metadata", path)
-    tracks = _get(d, "tracks", path)
-    features = _get(d, "map_features", path)
-    sdc = str(_get(meta, "sdc_id", path, "metadata "))
-    coordinate = str(meta.get("coordinate", "right-handed"))
-    if coordinate not in SUPPORTED_COORDINATES:
+    meta = _dict(_get(d, "metadata", path), path, "metadata")
+    tracks = _dict(_get(d, "tracks", path), path, "tracks")
+    features = _dict(_get(d, "map_features", path), path, "map_features")
+    sdc = _text(_get(meta, "sdc_id", path, "metadata "), path, "metadata sdc_id")
+    coordinate = meta.get("coordinate", "right-handed")
+    if not isinstance(coordinate, str) or coordinate not in SUPPORTED_COORDINATES:
         raise InputError(
-            f"{path}: coordinate system {coordinate!r} is not supported ({sorted(SUPPORTED_COORDINATES)})"
+            f"{path}: metadata coordinate {coordinate!r} is not supported ({sorted(SUPPORTED_COORDINATES)})"
         )
-    if sdc not in tracks:
+    track_ids = {_text(k, path, "tracks (a track id)"): k for k in tracks}
+    if len(track_ids) != len(tracks):
+        raise InputError(f"{path}: tracks: two track ids are the same text")
+    if sdc not in track_ids:
         raise InputError(f"{path}: metadata sdc_id {sdc!r} is not a track")
-    n = int(_get(d, "length", path))
-    if "ts" in meta and meta["ts"] is not None:
-        ts = np.asarray(meta["ts"], np.float64).reshape(-1)
-    else:
-        ts = float(meta.get("sample_rate", 0.1)) * np.arange(n)
-    if len(ts) != n or n < 2 or np.any(np.diff(ts) <= 0):
-        raise InputError(f"{path}: metadata ts has {len(ts)} increasing stamps, expected {n}")
+    length = _get(d, "length", path)
+    if isinstance(length, bool) or not isinstance(length, int | np.integer):
+        raise InputError(f"{path}: length: a {type(length).__name__}, expected an integer")
+    n = int(length)
+    if not 2 <= n <= MAX_STEPS:
+        raise InputError(f"{path}: length: {n}, expected 2 to {MAX_STEPS} steps")
+    ts = _timestamps(meta, n, path)
+    check_agent_steps(len(track_ids), n, str(path))
     ids, types, sizes, states, valid = [], [], [], [], []
-    for tid, tr in tracks.items():
-        st = _get(tr, "state", path, f"tracks[{tid!r}] ")
-        try:
-            pos = np.asarray(st["position"], np.float64).reshape(n, -1)[:, :2]
-            head = np.asarray(st["heading"], np.float64).reshape(n)
-            vel = np.asarray(st.get("velocity", np.zeros((n, 2))), np.float64).reshape(n, 2)
-            ok = np.asarray(st.get("valid", np.ones(n)), np.float64).reshape(n) > 0.5
-            lw = np.stack(
-                [np.asarray(st.get(k, np.zeros(n)), np.float64).reshape(n) for k in ("length", "width")],
-                axis=1,
-            )
-        except (KeyError, ValueError, TypeError) as e:
-            raise InputError(
-                f"{path}: track {tid!r} has malformed states ({type(e).__name__}: {e})"
-            ) from None
-        t = _agent_type(tr)
-        good = ok & (lw > 0).all(axis=1)
-        size = np.median(lw[good], axis=0) if good.any() else np.array(DEFAULT_SIZE_M[t])
-        if t.is_vehicle and size[1] > size[0]:
-            size = size[::-1]
-        s = np.zeros((n, len(AgentState)))
-        s[:, AgentState.X : AgentState.Y + 1] = pos
-        s[:, AgentState.HEADING] = wrap_angle(head)
-        s[:, AgentState.VX : AgentState.VY + 1] = vel
-        s[~ok] = 0.0
-        ids.append(str(tid))
+    for tid, key in track_ids.items():
+        t, size, s, ok = _track(tid, tracks[key], n, path)
+        ids.append(tid)
         types.append(int(t))
         sizes.append(size)
         states.append(s)
         valid.append(ok)
-    scenario_id = str(d.get("id", meta.get("scenario_id", path.stem)))
+    raw_id = d.get("id", meta.get("scenario_id", path.stem))
+    scenario_id = _text(raw_id, path, "id")
     map_data, _ = _read_map(features, f"scenarionet_{scenario_id}", path)
-    per_lane: dict[int, np.ndarray] = {}
-    for obj in (d.get("dynamic_map_states") or {}).values():
-        if not isinstance(obj, dict) or str(obj.get("type", "TRAFFIC_LIGHT")) != "TRAFFIC_LIGHT":
-            continue
-        lane = map_data.lane_index.get(str(obj.get("lane", "")))
-        names = (obj.get("state") or {}).get("object_state")
-        if lane is None or names is None or len(names) != n:
-            continue
-        arr = np.array([int(light_state_from_name(str(x))) for x in names], np.int8)
-        per_lane[lane] = np.maximum(per_lane.get(lane, arr), arr)
+    per_lane = _lights(d, map_data, n, path)
     lanes_tl = sorted(per_lane)
     sizes_arr = np.array(sizes, np.float32).reshape(-1, 2)
     return RawLog(

@@ -14,6 +14,7 @@ the Castagnoli CRC. Both checksums are verified; a truncated file or a wrong che
 
 from __future__ import annotations
 
+import os
 import struct
 from collections.abc import Iterator
 from pathlib import Path
@@ -72,12 +73,14 @@ def iter_records(path: Path | str) -> Iterator[bytes]:
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            yield from _read(f, path)
+            yield from _read(f, path, os.fstat(f.fileno()).st_size)
     except OSError as e:
         raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
 
 
-def _read(f, path: Path) -> Iterator[bytes]:
+def _read(f, path: Path, size: int) -> Iterator[bytes]:
+    """Records of an open file of ``size`` bytes; a length field is checked against what is left
+    of the file before anything is read (a corrupted length must not allocate gigabytes)."""
     offset = 0
     index = 0
     while True:
@@ -91,6 +94,12 @@ def _read(f, path: Path) -> Iterator[bytes]:
             raise InputError(f"{path}: corrupted TFRecord (length CRC mismatch) at byte {offset}")
         if length > MAX_RECORD_BYTES:
             raise InputError(f"{path}: implausible TFRecord length {length} at byte {offset}")
+        left = size - offset - _HEADER.size
+        if length + _FOOTER.size > left:
+            raise InputError(
+                f"{path}: truncated TFRecord: record {index} at byte {offset} needs {length} bytes, "
+                f"{max(left - _FOOTER.size, 0)} remain"
+            )
         payload = f.read(length)
         footer = f.read(_FOOTER.size)
         if len(payload) < length or len(footer) < _FOOTER.size:

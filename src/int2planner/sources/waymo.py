@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,17 @@ from int2planner.errors import InputError
 from int2planner.geometry import wrap_angle
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind, TrafficLightState
 from int2planner.sources import protowire as pw
-from int2planner.sources.common import DEFAULT_SIZE_M, RawLog
+from int2planner.sources.common import (
+    DEFAULT_SIZE_M,
+    MAX_COORD_M,
+    MAX_HEADING_RAD,
+    MAX_SIZE_M,
+    MAX_SPEED_MPS,
+    RawLog,
+    check_agent_steps,
+    check_timestamps,
+    check_values,
+)
 from int2planner.sources.mapbuild import (
     DEFAULT_HALF_WIDTH_M,
     MAX_HALF_WIDTH_M,
@@ -101,69 +112,108 @@ def find_units(src: Path) -> list[Path]:
 
 
 def read_file(path: Path) -> Iterator[RawLog]:
-    """The scenarios of one TFRecord file, in order."""
+    """The scenarios of one TFRecord file, in order. A bad record raises :class:`InputError`
+    naming the file, the record and the field."""
     for i, payload in enumerate(iter_records(path)):
         try:
-            yield decode_scenario(payload)
-        except (pw.WireError, ValueError, IndexError, KeyError) as e:
+            log = decode_scenario(payload)
+        except (ValueError, InputError) as e:  # WireError is a ValueError
             raise InputError(f"{path}: record {i} is not a valid Waymo Scenario ({e})") from None
+        yield log
+
+
+def _msg(raw: int | bytes, where: str) -> dict[int, list[int | bytes]]:
+    """A sub-message's fields; ``WireError`` naming ``where`` when it is not one."""
+    try:
+        return pw.parse(pw.as_bytes(raw))
+    except pw.WireError as e:
+        raise pw.WireError(f"{where}: {e}") from None
+
+
+def _check(values: np.ndarray, where: str, limit: float, unit: str, mask: np.ndarray | None = None) -> None:
+    try:
+        check_values(values, where, limit, unit, mask)
+    except InputError as e:
+        raise ValueError(str(e)) from None
 
 
 # ---------------------------------------------------------------------------------------------
 # decoding
 
 
-def _points(raws: list[int | bytes]) -> np.ndarray:
-    """(p, 2) x, y of repeated MapPoint messages."""
+def _points(raws: list[int | bytes], where: str) -> np.ndarray:
+    """(p, 2) x, y of repeated MapPoint messages, finite and within :data:`MAX_COORD_M`."""
     out = np.zeros((len(raws), 2))
     for k, raw in enumerate(raws):
-        f = pw.parse(pw.as_bytes(raw))
-        out[k, 0] = pw.as_double(pw.first(f, 1, b"\0" * 8))
-        out[k, 1] = pw.as_double(pw.first(f, 2, b"\0" * 8))
+        f = _msg(raw, f"{where}[{k}]")
+        try:
+            out[k, 0] = pw.as_double(pw.first(f, 1, b"\0" * 8))
+            out[k, 1] = pw.as_double(pw.first(f, 2, b"\0" * 8))
+        except pw.WireError as e:
+            raise pw.WireError(f"{where}[{k}]: {e}") from None
+    _check(out, where, MAX_COORD_M, " m")
     return out
 
 
-def _int(f: dict, number: int, default: int = 0) -> int:
+def _scalar(f: dict, number: int, decode: Any, default: Any) -> Any:
     v = pw.first(f, number)
-    return default if v is None else pw.as_int64(v)
+    if v is None:
+        return default
+    try:
+        return decode(v)
+    except pw.WireError as e:
+        raise pw.WireError(f"field {number}: {e}") from None
+
+
+def _int(f: dict, number: int, default: int = 0) -> int:
+    return _scalar(f, number, pw.as_int64, default)
 
 
 def _float(f: dict, number: int) -> float:
-    v = pw.first(f, number)
-    return 0.0 if v is None else pw.as_float(v)
+    return _scalar(f, number, pw.as_float, 0.0)
 
 
 def _double(f: dict, number: int) -> float:
-    v = pw.first(f, number)
-    return 0.0 if v is None else pw.as_double(v)
+    return _scalar(f, number, pw.as_double, 0.0)
 
 
 def _decode_tracks(raws: list, n: int):
     ids, types, sizes, states, valid = [], [], [], [], []
-    for raw in raws:
-        tr = pw.parse(pw.as_bytes(raw))
+    for i, raw in enumerate(raws):
+        tr = _msg(raw, f"tracks[{i}]")
+        try:
+            track_id, track_type = _int(tr, TRK_ID), _int(tr, TRK_TYPE)
+        except pw.WireError as e:
+            raise pw.WireError(f"tracks[{i}]: {e}") from None
         st_raw = tr.get(TRK_STATES, [])
         if len(st_raw) != n:
-            raise ValueError(f"track {_int(tr, TRK_ID)} has {len(st_raw)} states, expected {n}")
+            raise ValueError(f"tracks[{i}] (id {track_id}) has {len(st_raw)} states, expected {n}")
         st = np.zeros((n, len(AgentState)))
         ok = np.zeros(n, bool)
         lw = np.zeros((n, 2))
         for k, s_raw in enumerate(st_raw):
-            s = pw.parse(pw.as_bytes(s_raw))
-            ok[k] = bool(_int(s, OS_VALID))
-            if ok[k]:
-                st[k] = (
-                    _double(s, OS_X),
-                    _double(s, OS_Y),
-                    _float(s, OS_HEADING),
-                    _float(s, OS_VX),
-                    _float(s, OS_VY),
-                )
-                lw[k] = (_float(s, OS_LENGTH), _float(s, OS_WIDTH))
-        t = TRACK_TYPES.get(_int(tr, TRK_TYPE), AgentType.STATIC)
-        good = ok & (lw[:, 0] > 0) & (lw[:, 1] > 0)
+            s = _msg(s_raw, f"tracks[{i}] states[{k}]")
+            try:
+                ok[k] = bool(_int(s, OS_VALID))
+                if ok[k]:
+                    st[k] = (
+                        _double(s, OS_X),
+                        _double(s, OS_Y),
+                        _float(s, OS_HEADING),
+                        _float(s, OS_VX),
+                        _float(s, OS_VY),
+                    )
+                    lw[k] = (_float(s, OS_LENGTH), _float(s, OS_WIDTH))
+            except pw.WireError as e:
+                raise pw.WireError(f"tracks[{i}] states[{k}]: {e}") from None
+        where = f"tracks[{i}] (id {track_id}) states"
+        _check(st[:, : AgentState.Y + 1], f"{where} center_x/center_y", MAX_COORD_M, " m", ok)
+        _check(st[:, AgentState.HEADING], f"{where} heading", MAX_HEADING_RAD, " rad", ok)
+        _check(st[:, AgentState.VX :], f"{where} velocity_x/velocity_y", MAX_SPEED_MPS, " m/s", ok)
+        t = TRACK_TYPES.get(track_type, AgentType.STATIC)
+        good = ok & (np.isfinite(lw) & (lw > 0) & (lw <= MAX_SIZE_M)).all(axis=1)
         size = np.median(lw[good], axis=0) if good.any() else np.array(DEFAULT_SIZE_M[t])
-        ids.append(str(_int(tr, TRK_ID)))
+        ids.append(str(track_id))
         types.append(int(t))
         sizes.append(size)
         states.append(st)
@@ -178,7 +228,7 @@ def _segment_half_widths(
     w = np.full(len(center), np.nan)
     nrm = normals(center) * sign
     for raw in segments:
-        b = pw.parse(pw.as_bytes(raw))
+        b = _msg(raw, "boundary segment")
         line = lines.get(_int(b, BS_FEATURE))
         if line is None or len(line) < 2:
             continue
@@ -204,7 +254,7 @@ def _segment_half_widths(
 def _best_neighbor(raws: list) -> str | None:
     best, best_len = None, -1
     for raw in raws:
-        nb = pw.parse(pw.as_bytes(raw))
+        nb = _msg(raw, "lane neighbor")
         span = _int(nb, LN_SELF_END) - _int(nb, LN_SELF_START)
         if span > best_len:
             best, best_len = str(_int(nb, LN_FEATURE)), span
@@ -215,23 +265,23 @@ def _decode_map(raws: list, map_id: str):
     lane_msgs: list[tuple[int, dict]] = []
     lines: dict[int, np.ndarray] = {}
     areas: list[AreaSpec] = []
-    for raw in raws:
-        mf = pw.parse(pw.as_bytes(raw))
+    for i, raw in enumerate(raws):
+        mf = _msg(raw, f"map_features[{i}]")
         fid = _int(mf, MF_ID)
+        where = f"map_features[{i}] (id {fid})"
         if MF_LANE in mf:
-            lane_msgs.append((fid, pw.parse(pw.as_bytes(pw.first(mf, MF_LANE)))))
-        for key in (MF_ROAD_LINE, MF_ROAD_EDGE):
+            lane_msgs.append((fid, _msg(pw.first(mf, MF_LANE), f"{where} lane")))
+        for key, name in ((MF_ROAD_LINE, "road_line"), (MF_ROAD_EDGE, "road_edge")):
             if key in mf:
-                line = pw.parse(pw.as_bytes(pw.first(mf, key)))
-                lines[fid] = dedupe(_points(line.get(LINE_POLYLINE, [])))
+                line = _msg(pw.first(mf, key), f"{where} {name}")
+                lines[fid] = dedupe(_points(line.get(LINE_POLYLINE, []), f"{where} {name} polyline"))
         if MF_CROSSWALK in mf:
-            cw = pw.parse(pw.as_bytes(pw.first(mf, MF_CROSSWALK)))
-            areas.append(
-                AreaSpec(f"crosswalk_{fid}", AreaKind.CROSSWALK, _points(cw.get(CROSSWALK_POLYGON, [])))
-            )
+            cw = _msg(pw.first(mf, MF_CROSSWALK), f"{where} crosswalk")
+            polygon = _points(cw.get(CROSSWALK_POLYGON, []), f"{where} crosswalk polygon")
+            areas.append(AreaSpec(f"crosswalk_{fid}", AreaKind.CROSSWALK, polygon))
     lanes: list[LaneSpec] = []
     for fid, lc in lane_msgs:
-        raw_pts = _points(lc.get(LC_POLYLINE, []))
+        raw_pts = _points(lc.get(LC_POLYLINE, []), f"map feature {fid} lane polyline")
         keep = np.ones(len(raw_pts), bool)
         keep[1:] = np.linalg.norm(np.diff(raw_pts, axis=0), axis=1) > 1e-6
         if keep.sum() < 2:
@@ -258,7 +308,7 @@ def _decode_map(raws: list, map_id: str):
                 left=left,
                 right=right,
                 kind=kind,
-                speed_limit=mph * MPH_TO_MPS if mph > 0 else float("nan"),
+                speed_limit=mph * MPH_TO_MPS if 0 < mph < 1e3 else float("nan"),
                 successors=[str(x) for x in exit_],
                 predecessors=[str(x) for x in entry],
                 left_neighbor=_best_neighbor(lc.get(LC_LEFT_NEIGHBORS, [])),
@@ -269,22 +319,34 @@ def _decode_map(raws: list, map_id: str):
 
 
 def decode_scenario(payload: bytes) -> RawLog:
-    """One serialized ``waymo.open_dataset.Scenario`` as a :class:`RawLog`."""
+    """One serialized ``waymo.open_dataset.Scenario`` as a :class:`RawLog`.
+
+    Raises ``ValueError`` (or :class:`~int2planner.sources.protowire.WireError`) naming the field."""
     s = pw.parse(payload)
-    scenario_id = pw.as_str(pw.first(s, SCN_ID, b""))
+    try:
+        scenario_id = pw.as_str(pw.first(s, SCN_ID, b""))
+    except pw.WireError as e:
+        raise pw.WireError(f"scenario_id: {e}") from None
     if not scenario_id:
         raise ValueError("no scenario_id")
-    t = pw.repeated_double(s, SCN_TIMESTAMPS)
+    try:
+        t = check_timestamps(pw.repeated_double(s, SCN_TIMESTAMPS), "timestamps_seconds")
+    except pw.WireError as e:
+        raise pw.WireError(f"timestamps_seconds: {e}") from None
+    except InputError as e:
+        raise ValueError(str(e)) from None
     n = len(t)
-    if n < 2:
-        raise ValueError(f"{n} timestamps")
     track_raws = s.get(SCN_TRACKS, [])
     sdc = _int(s, SCN_SDC, -1)
     if not 0 <= sdc < len(track_raws):
         raise ValueError(f"sdc_track_index {sdc} outside the {len(track_raws)} tracks")
+    try:
+        check_agent_steps(len(track_raws), n, "tracks")
+    except InputError as e:
+        raise ValueError(str(e)) from None
     ids, types, sizes, states, valid = _decode_tracks(track_raws, n)
     if len(set(ids)) != len(ids):
-        raise ValueError("duplicate track ids")
+        raise ValueError("tracks: duplicate track ids")
     map_data = _decode_map(s.get(SCN_MAP, []), map_id=f"waymo_{scenario_id}")
     # traffic lights
     dyn = s.get(SCN_DYNAMIC, [])
@@ -292,8 +354,8 @@ def decode_scenario(payload: bytes) -> RawLog:
     if dyn and len(dyn) != n:
         raise ValueError(f"{len(dyn)} dynamic map states, expected {n}")
     for k, raw in enumerate(dyn):
-        for ls_raw in pw.parse(pw.as_bytes(raw)).get(DMS_LANE_STATES, []):
-            ls = pw.parse(pw.as_bytes(ls_raw))
+        for ls_raw in _msg(raw, f"dynamic_map_states[{k}]").get(DMS_LANE_STATES, []):
+            ls = _msg(ls_raw, f"dynamic_map_states[{k}] lane_states")
             lane = map_data.lane_index.get(str(_int(ls, TLS_LANE)))
             if lane is None:
                 continue

@@ -82,7 +82,12 @@ class Int2PlannerModule(pl.LightningModule):
 
     def on_validation_epoch_end(self) -> None:
         for name, metric in self.val_metrics.items():
-            if metric.update_count:
+            # every rank takes the same branch (compute() is a collective under DDP): decide on the
+            # update count summed over ranks, not on this rank's, which may be 0
+            count = torch.tensor(float(metric.update_count), device=self.device)
+            if self.trainer.world_size > 1:
+                count = self.all_gather(count).sum()
+            if count > 0:
                 self.log(f"val/{name}", metric.compute(), prog_bar=name == "plan_ade")
             metric.reset()
 
