@@ -9,7 +9,8 @@ stamps, huge lengths, pickles with forbidden globals or oversize allocations, no
 the bad input skipped with the same reason, the good one converted).
 
 Run as a script to write the corpus to a folder for inspection (or to feed another tool), or to
-print the table of docs/robustness.md::
+print the tables of docs/robustness.md (with the SUMO network corpus of
+``tests/malformed_networks.py`` and the dataset store corpus of ``tests/malformed_store_corpus.py``)::
 
     python tests/malformed_corpus.py OUT_DIR
     python tests/malformed_corpus.py --table
@@ -1628,7 +1629,12 @@ def table(cases: list[Case]) -> str:
 
 def main(argv: list[str]) -> int:
     if argv == ["--table"]:
+        import malformed_networks
+        import malformed_store_corpus
+
         print(table(all_cases()))
+        print(malformed_networks.table(malformed_networks.all_cases()))
+        print(malformed_store_corpus.table(malformed_store_corpus.all_cases()))
         return 0
     if len(argv) != 1:
         print(__doc__, file=sys.stderr)
@@ -1637,6 +1643,13 @@ def main(argv: list[str]) -> int:
     for c in all_cases():
         src, _ = c.build(root / c.reader / c.name)
         print(f"{c.id}: {src}")
+    import malformed_networks
+
+    for n in malformed_networks.all_cases():
+        print(f"sumo-network-{n.name}: {n.build(root / 'sumo-network' / n.name)}")
+    import malformed_store_corpus
+
+    malformed_store_corpus.main([str(root / "store")])
     return 0
 
 

@@ -197,8 +197,9 @@ def test_resume_after_interruption(cl_ds, tmp_path):
 
 
 def test_a_process_that_died_in_a_scenario_fails_it_on_resume(cl_ds, tmp_path):
-    """A segfault in libsumo kills the process without any handler running: the scenario is left
-    'started'; the resumed run records it as failed instead of crashing on it again."""
+    """A segfault in libsumo kills the process without any Python handler running: the scenario is
+    left 'started', followed by faulthandler's report; the resumed run records it as failed
+    instead of crashing on it again."""
     from int2planner.simulation.runner import _append_line
 
     out = tmp_path / "res.json"
@@ -209,6 +210,8 @@ def test_a_process_that_died_in_a_scenario_fails_it_on_resume(cl_ds, tmp_path):
     side = sidecar_path(out)
     _append_line(side, {"header": config.header()})
     _append_line(side, {"started": ids[0]})  # ... and then the process died
+    with side.open("ab") as f:
+        f.write(b"Fatal Python error: Segmentation fault\n\nCurrent thread 0x7f (most recent call first):\n")
     result = run_simulation(config, out)
     assert [f["id"] for f in result["failed"]] == [ids[0]]
     assert "died" in result["failed"][0]["error"]

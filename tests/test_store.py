@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -191,3 +192,220 @@ def test_merge_is_the_union_and_refuses_duplicates(tmp_path):
         merge_datasets([tmp_path / "a", tmp_path / "a"], tmp_path / "aa")
     with pytest.raises(InputError, match="at least 2"):
         merge_datasets([tmp_path / "a"], tmp_path / "x")
+
+
+# ---------------------------------------------------------------------------------------------
+# resuming checks the disk
+
+
+def _three_runs(out):
+    """A killed writer: units run0..run2 (2 scenarios each, train + val), map "road" on its own."""
+    w = DatasetWriter(out, source="test", settings={"n": 6})
+    w.add_map(_scenarios(1)[0].map)
+    for k in range(3):
+        w.write_shard(_scenarios(2, offset=10 * k), ["train", "val"], unit=f"run{k}")
+    return w  # no finish()
+
+
+def _damage(path, how):
+    data = path.read_bytes()
+    if how == "deleted":
+        path.unlink()
+    elif how == "empty":
+        path.write_bytes(b"")
+    elif how == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "bit-flip":
+        path.write_bytes(data[:250] + bytes([data[250] ^ 0xFF]) + data[251:])  # in map_id's data
+    elif how == "other-count":  # a readable shard of 1 scenario where the manifest says 2
+        w = DatasetWriter(path.parent.parent / "other", source="test", settings={})
+        w.write_shard(_scenarios(1, offset=99), ["train"], unit="x")
+        path.write_bytes((path.parent.parent / "other" / w.shards[0].file).read_bytes())
+    elif how == "link-outside":  # a valid shard, but outside the folder: refused, left alone
+        target = path.parents[2] / "outside.npz"
+        target.write_bytes(data)
+        path.unlink()
+        path.symlink_to(target)
+    elif how == "missing-member":
+        with np.load(path) as z:
+            d = {k: z[k] for k in z.files if k != "agent_valid"}
+        with path.open("wb") as f:
+            np.savez(f, **d)
+
+
+@pytest.mark.parametrize(
+    "how", ["deleted", "empty", "truncated", "bit-flip", "other-count", "missing-member", "link-outside"]
+)
+def test_resume_redoes_a_lost_shard_without_double_counting(tmp_path, how):
+    out = tmp_path / "ds"
+    first = _three_runs(out)
+    files = [out / r.file for r in first.shards]
+    third = files[2].read_bytes()
+    _damage(files[0], how)
+    w = DatasetWriter(out, source="test", settings={"n": 6})
+    assert w.done_units == {"run1", "run2"}
+    assert [f for f, _ in w.dropped] == ["shards/shard_00000.npz"] and w.dropped[0][1]
+    assert w.num_scenarios == 4 and w.split_counts == {"train": 2, "val": 2}
+    assert w.counts == {"high_magnitude_speed": 4}
+    assert not files[0].exists() and not files[0].is_symlink()  # gone, its number not reused
+    assert how != "link-outside" or (tmp_path / "outside.npz").is_file()  # what it pointed to stays
+    w.write_shard(_scenarios(2, offset=0), ["train", "val"], unit="run0")  # what generate does
+    assert w.shards[-1].file == "shards/shard_00003.npz"
+    assert files[2].read_bytes() == third  # len(shards) would have named it shard_00002: overwritten
+    w.finish()
+    ds = Dataset(out)
+    assert len(ds) == 6 and ds.manifest["splits"] == {"train": 3, "val": 3}
+    assert ds.manifest["types"] == {"high_magnitude_speed": 6}
+    assert sorted(s.scenario_id for s in ds) == ["s0", "s1", "s10", "s11", "s20", "s21"]
+
+
+def test_resume_removes_leftovers_and_never_reuses_a_number(tmp_path):
+    out = tmp_path / "ds"
+    _three_runs(out)
+    leftovers = [out / "shards" / ".shard_00003.npz.abc.tmp", out / ".manifest.json.def.tmp"]
+    leftovers += [out / "maps" / ".road.npz.ghi.tmp", out / "shards" / "shard_00007.npz"]  # unlisted
+    for f in leftovers:
+        f.write_bytes(b"left by a killed writer")
+    w = DatasetWriter(out, source="test", settings={"n": 6})
+    assert w.done_units == {"run0", "run1", "run2"} and not w.dropped
+    assert not any(f.exists() for f in leftovers)
+    w.drop_units(["run2"])  # forget one more: its file goes, its counts too
+    assert not (out / "shards" / "shard_00002.npz").exists() and w.num_scenarios == 4
+    w = DatasetWriter(out, source="test", settings={"n": 6})  # the number survives in the manifest
+    w.write_shard(_scenarios(2, offset=20), ["train", "val"], unit="run2")
+    assert w.shards[-1].file == "shards/shard_00008.npz"
+    w.finish()
+    assert len(list(Dataset(out))) == 6
+
+
+def test_resume_forgets_a_lost_map_and_the_shards_that_use_it(tmp_path):
+    out = tmp_path / "ds"
+    first = _three_runs(out)
+    (out / first.maps["road"]).write_bytes(b"not a map")
+    w = DatasetWriter(out, source="test", settings={"n": 6})
+    assert w.maps == {} and w.done_units == set() and w.num_scenarios == 0
+    assert any("road" in f and "road.npz" in why for f, why in w.dropped)
+    w.add_map(_scenarios(1)[0].map)  # written again because it was forgotten
+    for k in range(3):
+        w.write_shard(_scenarios(2, offset=10 * k), ["train", "val"], unit=f"run{k}")
+    w.finish()
+    assert len(list(Dataset(out))) == 6
+
+
+def test_resume_rewrites_a_map_that_lived_in_a_lost_shard(tmp_path):
+    import dataclasses
+
+    def logs(ids, map_id):
+        return [
+            dataclasses.replace(s, map=dataclasses.replace(s.map, map_id=map_id)) for s in _scenarios(1, ids)
+        ]
+
+    out = tmp_path / "ds"
+    w = DatasetWriter(out, source="test", settings={})
+    w.write_shard(logs(0, "log0"), ["train"], unit="a")  # log0 stored inside shard 0
+    w.write_shard(logs(1, "log0") + logs(2, "log2"), ["train", "val"], unit="b")  # uses shard 0's
+    assert sorted(s.map.map_id for s in Dataset(out, allow_incomplete=True)) == ["log0", "log0", "log2"]
+    (out / w.shards[0].file).unlink()
+    w = DatasetWriter(out, source="test", settings={})
+    assert w.done_units == set() and w.maps == {}  # b used a map that was only in a's file
+    w.write_shard(logs(0, "log0"), ["train"], unit="a")
+    w.write_shard(logs(1, "log0") + logs(2, "log2"), ["train", "val"], unit="b")
+    w.finish()
+    ds = Dataset(out)
+    assert ds.manifest["maps"] == {
+        "log0": "shards/shard_00002.npz#map0.",
+        "log2": "shards/shard_00003.npz#map0.",
+    }
+    assert [s.map.map_id for s in ds] == ["log0", "log0", "log2"]
+
+
+@pytest.mark.parametrize("text", [b"[1, 2]", b"\xff\xfe{}", b"{", b'{"complete": "no"}'])
+def test_resume_of_an_unreadable_manifest_is_one_line(tmp_path, text):
+    out = tmp_path / "ds"
+    _three_runs(out)
+    (out / "manifest.json").write_bytes(text)
+    with pytest.raises(InputError, match="manifest.json: .*use --overwrite") as e:
+        DatasetWriter(out, source="test", settings={"n": 6})
+    assert "\n" not in str(e.value)
+
+
+def test_merge_refuses_a_damaged_source_shard(tmp_path):
+    from int2planner.store.merge import merge_datasets
+
+    _write(tmp_path / "a", _scenarios(2), ["train", "val"])
+    _write(tmp_path / "b", _scenarios(1, 10), ["train"])
+    shard = tmp_path / "b" / "shards" / "shard_00000.npz"
+    shard.write_bytes(shard.read_bytes()[:-50])
+    with pytest.raises(InputError, match="shard_00000.npz: unreadable"):
+        merge_datasets([tmp_path / "a", tmp_path / "b"], tmp_path / "ab")
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o077, 0o002])
+def test_files_follow_the_umask(tmp_path, mask):
+    old = os.umask(mask)
+    try:
+        w = DatasetWriter(tmp_path / "ds", source="test", settings={})
+        s = _scenarios(1)[0]
+        w.add_map(s.map, {".net.xml.gz": b"net"})
+        w.write_shard([s], ["train"], unit="u")
+        w.finish()
+    finally:
+        os.umask(old)
+    files = [p for p in (tmp_path / "ds").rglob("*") if p.is_file()]
+    assert len(files) == 4
+    assert {p.name: p.stat().st_mode & 0o777 for p in files} == {p.name: 0o666 & ~mask for p in files}
+
+
+def test_convert_resume_leaves_no_placeholder_records(tmp_path, monkeypatch):
+    from int2planner.cli import main
+    from int2planner.sources import convert
+    from malformed_corpus import good_scenarionet
+
+    folder = tmp_path / "in"
+    for sid in ("a", "b", "c"):
+        good_scenarionet(folder, sid)
+    monkeypatch.setattr(convert, "FILES_PER_BATCH", 1)
+    out = tmp_path / "ds"
+    assert main(["convert", "scenarionet", str(folder), "--out", str(out)]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    m["complete"] = False
+    (out / "manifest.json").write_text(json.dumps(m))
+    (out / m["shards"][0]["file"]).unlink()  # batch a's shard
+    assert main(["convert", "scenarionet", str(folder), "--out", str(out)]) == 0
+    ds = Dataset(out)
+    records = ds.manifest["shards"]
+    assert all(r["file"] or "#done:" in r["unit"] for r in records)  # only the batch markers
+    assert not any(r["unit"].startswith("dropped:") for r in records)
+    assert len(records) == 6 and len({r["unit"] for r in records}) == 6
+    assert sorted(ds.ids()) == ["a", "b", "c"] and ds.manifest["splits"] == {"train": 3}
+
+
+def test_generate_resume_after_a_lost_shard_counts_each_scenario_once(tmp_path, monkeypatch):
+    """The reported bug: generate redid the lost run but kept its counts (train 70 + val 10 for
+    40 scenarios). SUMO is replaced by hand-made runs; the writer and generate's loop are real."""
+    import dataclasses
+
+    from int2planner.sources.sumo import generate
+
+    def fake_run(args):
+        config, run, quota = args
+        base = _scenarios(quota, offset=100 * run)
+        m = dataclasses.replace(base[0].map, map_id=generate._map_id(config, run))
+        scenarios = [dataclasses.replace(s, map=m) for s in base]
+        splits = ["val" if k % 4 == 3 else "train" for k in range(quota)]
+        return generate.RunResult(f"run{run:03d}", m, b"net", scenarios, splits)
+
+    monkeypatch.setattr(generate, "_run_unit_star", fake_run)
+    config = generate.GenerateConfig(scenarios=40, max_per_run=10)
+    full = generate.generate_dataset(config, tmp_path / "full", progress=False)
+    out = tmp_path / "ds"
+    generate.generate_dataset(config, out, progress=False)
+    m = json.loads((out / "manifest.json").read_text())
+    m["complete"] = False  # killed before finishing, and a shard lost since
+    (out / "manifest.json").write_text(json.dumps(m))
+    (out / m["shards"][1]["file"]).unlink()
+    resumed = generate.generate_dataset(config, out, progress=False)
+    assert resumed["splits"] == full["splits"] == {"train": 32, "val": 8}  # was train 40, val 10
+    assert resumed["scenarios"] == 40 and resumed["types"] == full["types"]
+    assert sorted(Dataset(out).ids()) == sorted(Dataset(tmp_path / "full").ids())
+    assert len({r["file"] for r in resumed["shards"]}) == 4

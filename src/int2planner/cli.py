@@ -145,7 +145,10 @@ def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
     if out.suffix.lower() != ".png":
         raise InputError(f"--out {out}: only .png is supported")
     scenario = Dataset(data).get(scenario_id)
-    render_scenario(scenario, out, radius_m=radius)
+    try:
+        render_scenario(scenario, out, radius_m=radius)
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write ({e.strerror or e})") from None
     click.echo(f"wrote {out}")
 
 

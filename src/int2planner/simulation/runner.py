@@ -15,7 +15,10 @@ A process that dies in a scenario (libsumo can segfault, which no exception hand
 that scenario with :data:`DIED` and the run goes on, whatever the backend:
 
 - one worker: the scenario runs in this process; a ``started`` line in the sidecar marks it, and
-  the resumed run records it as died instead of crashing on it again;
+  a crash (SIGSEGV, SIGABRT... ) appends faulthandler's report to the sidecar. The resumed run
+  records a crashed scenario as died instead of crashing on it again; one that was merely cut
+  short (``kill -9``, no report) is run again, and fails as died only if it was cut short twice
+  (the OOM killer would cut it short every time);
 - a process pool: at most ``workers`` scenarios are in flight; when a worker dies the pool breaks
   and every in-flight scenario is a suspect. Each suspect is run again alone in a fresh one-worker
   pool (the one that dies again is failed, the others are scored), then a fresh pool goes on;
@@ -29,10 +32,13 @@ the scenarios that were not failed.
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import os
+import sys
 import time
 import traceback
+from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -45,6 +51,7 @@ from typing import Any
 from int2planner.errors import InputError
 from int2planner.metrics.closed_loop import MetricName
 from int2planner.planners.base import Planner
+from int2planner.procs import die_with_parent
 from int2planner.simulation.episode import EpisodeConfig, PlannerError, run_episode, score_result
 from int2planner.simulation.world import Mode, SumoError
 
@@ -104,6 +111,7 @@ class SimulateConfig:
 _STATE: dict[str, Any] = {}
 
 DIED = "the simulation process died in this scenario (a SUMO crash?)"
+CRASH_REPORT = b"Fatal Python error"  # how faulthandler's report of a fatal signal begins
 
 
 def _limit_threads(threads: int) -> None:
@@ -115,6 +123,13 @@ def _limit_threads(threads: int) -> None:
     except ImportError:
         return
     torch.set_num_threads(threads)
+
+
+def _init_worker(threads: int, parent_pid: int) -> None:
+    """Pool worker initializer: end with the parent (:func:`~int2planner.procs.die_with_parent`,
+    so that ``kill -9`` of ``simulate`` leaves no worker behind), then :func:`_limit_threads`."""
+    die_with_parent(parent_pid)
+    _limit_threads(threads)
 
 
 def _torch_threads() -> int | None:
@@ -204,13 +219,21 @@ def _append_line(path: Path, record: dict[str, Any]) -> None:
 
 
 def read_sidecar(path: Path, header: dict[str, Any]) -> dict[str, dict[str, Any]]:
-    """Finished entries by id; a torn last line (killed writer) is ignored."""
+    """Finished entries by id; a torn last line (killed writer) is ignored. A scenario started
+    and never finished is failed as :data:`DIED` if a crash report follows its ``started`` line
+    or if it was started twice; else (cut short once, e.g. ``kill -9``) it is left to be run."""
     if not path.exists():
         return {}
     done: dict[str, dict[str, Any]] = {}
-    started: set[str] = set()
+    starts: Counter[str] = Counter()
+    crashed: set[str] = set()
+    current: str | None = None  # the scenario in flight at this point of the file
     lines = path.read_bytes().splitlines()
     for k, line in enumerate(lines):
+        if line.startswith(CRASH_REPORT):
+            if current is not None:
+                crashed.add(current)
+            continue
         try:
             rec = json.loads(line)
         except json.JSONDecodeError:
@@ -219,17 +242,55 @@ def read_sidecar(path: Path, header: dict[str, Any]) -> dict[str, dict[str, Any]
             if rec.get("header") != header:
                 raise InputError(f"{path}: left by a run with other settings; delete it to start over")
             continue
-        if isinstance(rec, dict) and "started" in rec:
-            started.add(rec["started"])
-        elif isinstance(rec, dict) and "aborted" in rec:  # interrupted (ctrl-c): to be redone
-            started.discard(rec["aborted"])
-        elif isinstance(rec, dict) and "id" in rec:
+        if not isinstance(rec, dict):
+            continue
+        current = None
+        if "started" in rec:
+            starts[rec["started"]] += 1
+            current = rec["started"]
+        elif "aborted" in rec:  # interrupted (ctrl-c): to be redone
+            starts[rec["aborted"]] -= 1
+        elif "id" in rec:
             done[rec["id"]] = rec
-    # started but never finished: the process died in it (libsumo can segfault, which no
-    # exception handler sees); it fails instead of crashing every resumed run again
-    for sid in sorted(started - set(done)):
-        done[sid] = {"id": sid, "error": DIED}
+    # crashed (libsumo can segfault, which no exception handler sees) or cut short twice: it fails
+    # instead of crashing every resumed run again
+    for sid in sorted(sid for sid, n in starts.items() if n > 0 and sid not in done):
+        if sid in crashed or starts[sid] >= 2:
+            done[sid] = {"id": sid, "error": DIED}
     return done
+
+
+@contextmanager
+def _crash_reports(path: Path) -> Iterator[None]:
+    """faulthandler writes its report of a fatal signal (SIGSEGV, SIGABRT, ...) to ``path`` for a
+    ``with`` block (:func:`read_sidecar` tells a crash from ``kill -9`` by it)."""
+    was_enabled = faulthandler.is_enabled()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    faulthandler.enable(file=fd, all_threads=False)
+    try:
+        yield
+    finally:
+        faulthandler.disable()
+        os.close(fd)
+        if was_enabled and sys.__stderr__ is not None:
+            faulthandler.enable(file=sys.__stderr__)
+
+
+def _end_line(path: Path) -> None:
+    """Finish a last line left without its newline (a torn record or a crash report), so that
+    the next record appended is a line of its own."""
+    with path.open("rb") as f:
+        f.seek(0, os.SEEK_END)
+        if f.tell() == 0:
+            return
+        f.seek(-1, os.SEEK_END)
+        torn = f.read(1) != b"\n"
+    if torn:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+        try:
+            os.write(fd, b"\n")
+        finally:
+            os.close(fd)
 
 
 # -- the run --------------------------------------------------------------------------------------
@@ -339,7 +400,9 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
     side = sidecar_path(out)
     header = config.header()
     done = read_sidecar(side, header)
-    if not side.exists():
+    if side.exists():
+        _end_line(side)
+    else:
         _append_line(side, {"header": header})
     todo = [i for i in ids if i not in done]
     t0 = time.perf_counter()
@@ -358,7 +421,7 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
     if config.ray_address is not None:
         _run_ray(config, data, todo, record)
     elif config.workers == 1:
-        with _threads_here(config.threads):
+        with _threads_here(config.threads), _crash_reports(side):
             for sid in todo:
                 _append_line(side, {"started": sid})
                 try:
@@ -389,7 +452,10 @@ def _pool_round(
     is empty (returns []) or a worker dies (returns the ids in flight then, in submission order;
     they are not recorded, the scenarios that finished before are)."""
     pool = ProcessPoolExecutor(
-        workers, mp_context=get_context("spawn"), initializer=_limit_threads, initargs=(config.threads,)
+        workers,
+        mp_context=get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(config.threads, os.getpid()),
     )
     running: dict[Future[dict[str, Any]], str] = {}
     try:

@@ -9,12 +9,13 @@ same SRC content. A batch writes one shard per scenario length ``T`` (see
 marker (an empty shard record) whose unit names the batch and records what it did: scenarios
 written, inputs converted, inputs skipped with their reasons.
 
-**Resuming** checks what is on disk before anything is skipped (:func:`repair_for_resume`): a
-batch counts as done only when its marker is there and every shard it lists is present, readable
-and holds the scenarios its marker says; any other batch is redone, its records replaced by empty
-placeholders (so that shard file names are never reused) and its files removed. The manifest's
-counts (scenarios, types, splits) and its maps are rebuilt from the shards kept, so a resumed run
-ends with what an uninterrupted one writes, never counting a scenario twice.
+**Resuming**: the :class:`DatasetWriter` checks every shard on disk when it opens the folder
+(present, readable, the scenarios recorded) and drops any other; then a batch counts as done only
+when its marker is there and its kept shards hold the scenarios the marker says
+(:func:`_drop_unfinished_batches`). Any other batch is redone: the writer forgets its records and
+removes its files, never reusing a shard file name, and rebuilds the manifest's counts and maps
+from the shards kept, so a resumed run ends with what an uninterrupted one writes, never counting
+a scenario twice.
 
 Bad input: with a single input, an unreadable file raises :class:`InputError` naming it. With a
 folder, each bad file is skipped and listed in the report (and the manifest) with its reason, and
@@ -27,17 +28,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 import shutil
-import tempfile
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from int2planner.errors import InputError
 from int2planner.scenario.containers import Scenario
@@ -55,9 +52,7 @@ from int2planner.store import DatasetWriter
 KINDS = ("av2", "waymo", "scenarionet")
 FILES_PER_BATCH = 64
 CONVERTER_VERSION = 2  # 2: batch markers record what the batch did; inputs checked field by field
-MANIFEST = "manifest.json"
 _DONE = "done:"  # a batch marker's unit: "<batch key>#done:<json>"; its shards: "<batch key>#T<steps>"
-_SHARD_MEMBERS = ("scenario_id", "split", "types", "map_id", "origin", "agent_offsets", "agent_states")
 _SPLIT_NAMES = {
     "train": "train",
     "training": "train",
@@ -224,8 +219,9 @@ def _convert_all(
     overwrite: bool,
     stride: int | None,
 ) -> ConvertReport:
-    seen_ids = set() if overwrite else repair_for_resume(out, kind, settings)
     writer = DatasetWriter(out, source=kind, settings=settings, overwrite=overwrite)
+    _drop_unfinished_batches(writer)
+    seen_ids = writer.scenario_ids()
     report = ConvertReport()
     resampled_logs = 0
     markers = _markers(writer.done_units)
@@ -256,7 +252,7 @@ def _convert_all(
                 group = by_steps.setdefault(s.agents.num_steps, ([], []))
                 group[0].append(s)
                 group[1].append(split)
-        written = 0  # (repair_for_resume left no shard of a batch without its marker)
+        written = 0  # (_drop_unfinished_batches left no shard of a batch without its marker)
         for steps, (scenarios, splits) in sorted(by_steps.items()):
             writer.write_shard(scenarios, splits, unit=f"{key}#T{steps}")  # each log's map goes inside
             written += len(scenarios)
@@ -309,113 +305,27 @@ def _markers(units: set[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _shard_contents(path: Path) -> tuple[list[str], list[str], list[str], dict[str, str]] | None:
-    """(scenario ids, splits, types, inline maps: id -> prefix) of a shard file; None when the
-    file is missing, unreadable or lacks a member every shard has."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if any(m not in z.files for m in _SHARD_MEMBERS):
-                return None
-            ids = [str(x) for x in z["scenario_id"].tolist()]
-            splits = [str(x) for x in z["split"].tolist()]
-            types = [str(x) for x in z["types"].tolist()]
-            maps = {str(z[k]): k[: -len("map_id")] for k in z.files if re.fullmatch(r"map\d+\.map_id", k)}
-    except Exception:  # a damaged file: whatever numpy or zipfile raise
-        return None
-    if not len(ids) == len(splits) == len(types):
-        return None
-    return ids, splits, types, maps
-
-
-def repair_for_resume(out: Path, kind: str, settings: dict[str, Any]) -> set[str]:
-    """Make an unfinished conversion in ``out`` safe to resume; returns the scenario ids kept.
-
-    A batch is kept when its marker is there and every shard it lists reads back with the number
-    of scenarios recorded; the records of any other batch become empty placeholders (unit
-    ``dropped:<position>``, so that the writer never reuses a shard file name) and their files are
-    removed. Counts and maps are rebuilt from the shards kept. Does nothing unless ``out`` holds
-    an unfinished dataset of the same ``kind`` and ``settings`` (the writer judges the rest)."""
-    path = out / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return set()
-    normal = json.loads(json.dumps(settings))
-    if (
-        not isinstance(manifest, dict)
-        or manifest.get("complete") is not False
-        or manifest.get("source") != kind
-        or manifest.get("settings") != normal
-        or not isinstance(manifest.get("shards"), list)
-    ):
-        return set()
-    records: list[dict[str, Any]] = manifest["shards"]
-    contents: dict[int, tuple[list[str], list[str], list[str], dict[str, str]] | None] = {}
-    batches: dict[str, list[int]] = {}
-    for i, rec in enumerate(records):
-        key, sep, _ = str(rec.get("unit", "")).partition("#")
-        if sep:
-            batches.setdefault(key, []).append(i)
-        if rec.get("file"):
-            contents[i] = _shard_contents(out / str(rec["file"]))
-    markers = _markers({str(r.get("unit", "")) for r in records})
-    keep: set[int] = {i for i, rec in enumerate(records) if not str(rec.get("unit", "")).count("#")}
-    for key, members in batches.items():
-        counts = []  # scenarios per shard of the batch, -1 for a shard that does not read back as listed
-        for i in members:
-            if records[i].get("file"):
-                found = contents[i]
-                good = found is not None and len(found[0]) == records[i].get("scenarios")
-                counts.append(len(found[0]) if good and found is not None else -1)
-        if key in markers and -1 not in counts and sum(counts) == markers[key]["scenarios"]:
-            keep.update(members)
-    new_records, dropped, ids = [], [], set()
-    types: Counter[str] = Counter()
-    splits: Counter[str] = Counter()
-    maps = {m: ref for m, ref in manifest.get("maps", {}).items() if "#" not in ref and (out / ref).is_file()}
-    for i, rec in enumerate(records):
-        if i not in keep:
-            new_records.append({"file": "", "scenarios": 0, "unit": f"dropped:{i}"})
-            if rec.get("file"):
-                dropped.append(out / str(rec["file"]))
-            continue
-        new_records.append(rec)
-        found = contents.get(i)
-        if found is not None:
-            sids, sp, ty, inline = found
-            ids.update(sids)
-            splits.update(sp)
-            types.update(t for row in ty for t in row.split(",") if t)
-            maps.update({m: f"{rec['file']}#{prefix}" for m, prefix in inline.items()})
-    repaired = {
-        **manifest,
-        "scenarios": sum(int(r["scenarios"]) for r in new_records),
-        "types": dict(sorted(types.items())),
-        "splits": dict(sorted(splits.items())),
-        "maps": maps,
-        "shards": new_records,
-    }
-    if repaired != manifest:
-        _write_json(path, repaired)
-    for f in dropped:
-        f.unlink(missing_ok=True)
-    for f in (out / "shards").glob(".*.tmp"):  # left by a writer killed mid-write
-        f.unlink(missing_ok=True)
-    return ids
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` to ``path`` atomically (temporary sibling, fsync, rename)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(json.dumps(data, indent=1).encode())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _drop_unfinished_batches(writer: DatasetWriter) -> None:
+    """Make the writer forget every batch that is not complete on disk: no marker, or its kept
+    shards (the writer dropped those that do not read back) holding fewer scenarios than the
+    marker says. Records that belong to no batch (not written by this converter) go too."""
+    while True:
+        markers = _markers(writer.done_units)
+        units: dict[str, list[str]] = {}
+        written: Counter[str] = Counter()
+        for rec in writer.shards:
+            key, sep, _ = rec.unit.partition("#")
+            units.setdefault(key if sep else rec.unit, []).append(rec.unit)
+            written[key] += rec.scenarios if rec.file else 0
+        bad = [
+            unit
+            for key, members in units.items()
+            if key not in markers or written[key] != markers[key]["scenarios"]
+            for unit in members
+        ]
+        if not bad:
+            return
+        writer.drop_units(bad)  # may drop shards of other batches that used a map in these
 
 
 def _reason(message: str, unit: Path) -> str:

@@ -15,6 +15,12 @@ says ``"complete": false`` until the writer finishes, and readers refuse an inco
 unless asked to read what is there. Reading streams one shard at a time, so memory stays flat in
 the number of scenarios.
 
+Resuming checks what is on disk (:meth:`DatasetWriter.__init__`): every listed shard must be there,
+open, hold its members with their shapes and intact data and the number of scenarios recorded; any
+other is dropped (its unit is redone) and the counts and maps are rebuilt from the shards kept.
+Shard numbers are never reused. Readers check the manifest, each shard and each map as they load
+it (:mod:`int2planner.store.checks`) and raise :class:`InputError` naming the file and the field.
+
 Agent states are stored as float32 offsets from a per-scenario float64 origin (the ego at t0), so
 precision stays at the millimetre level even in UTM-sized coordinates.
 """
@@ -23,12 +29,14 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
+import threading
 import zipfile
 from collections import Counter
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -44,16 +52,48 @@ from int2planner.scenario.containers import (
     SimRestart,
     TrafficLights,
 )
+from int2planner.store.checks import (
+    FORMAT_VERSION,
+    INLINE_PREFIX,
+    MANIFEST,
+    SHARD_COLUMNS,
+    archive_path,
+    check_map_arrays,
+    check_offsets,
+    check_shard,
+    check_shard_layout,
+    load_json_object,
+    one_line,
+    read_manifest,
+    read_npz,
+    verified_headers,
+)
 
-FORMAT_VERSION = 1
-MANIFEST = "manifest.json"
 MAP_CACHE_SIZE = 16  # maps stored inside shards kept in memory at once
+SHARD_NAME = re.compile(r"shard_(\d+)\.npz")
+_UMASK_LOCK = threading.Lock()
 
 
-def _atomic_write_bytes(path: Path, write: Any) -> None:
-    """Write a file through a temporary sibling and rename it into place."""
+def _umask() -> int:
+    """The process umask, read from /proc on Linux (without changing it), else set and restored."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
+def atomic_write(path: Path, write: Any) -> None:
+    """Write a file through a temporary sibling and rename it into place; its mode follows the
+    umask like any new file's (``mkstemp`` alone would make it 0600)."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.chmod(tmp, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -87,15 +127,7 @@ def _write_npz(f: Any, arrays: dict[str, np.ndarray]) -> None:
 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    _atomic_write_bytes(path, lambda f: _write_npz(f, arrays))
-
-
-def _load_npz(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise InputError(f"{path}: unreadable dataset file ({e})") from None
+    atomic_write(path, lambda f: _write_npz(f, arrays))
 
 
 def _ragged_to(prefix: str, r: Ragged, out: dict[str, np.ndarray]) -> None:
@@ -273,14 +305,94 @@ class ShardRecord:
     unit: str  # the unit of work that produced it (e.g. a SUMO run); resumption skips done units
 
 
+@dataclass
+class _Summary:
+    """What a shard holds, for the counts: splits, types, the maps its scenarios use and the
+    maps stored inside it (id -> member prefix)."""
+
+    splits: Counter[str]
+    types: Counter[str]
+    uses: set[str]
+    inline: dict[str, str] = field(default_factory=dict)
+
+
+def _summary(d: dict[str, np.ndarray], inline: dict[str, str]) -> _Summary:
+    types = Counter(t for row in d["types"].tolist() for t in row.split(",") if t)
+    return _Summary(Counter(d["split"].tolist()), types, set(d["map_id"].tolist()), inline)
+
+
+def inspect_shard(path: Path, scenarios: int, where: str = "its record") -> _Summary:
+    """Check a shard file as resuming needs (every member there with its dtype and shape, intact
+    data, ``scenarios`` scenarios, consistent offsets, its inline maps complete) without decoding
+    its agents; returns what it holds. Raises :class:`InputError` naming the member."""
+    layout = verified_headers(path)
+    check_shard_layout(path, layout, scenarios, where)
+    d = read_npz(path, SHARD_COLUMNS)
+    check_offsets(path, d, {name: shape[0] for name, (shape, _) in layout.items() if shape})
+    inline = {}
+    for name in layout:
+        prefix = name.removesuffix("map_id")
+        if name.endswith(".map_id") and INLINE_PREFIX.fullmatch(prefix):
+            map_id = read_npz(path, [name])[name]
+            sub = {k[len(prefix) :]: np.zeros(0, dt) for k, (_, dt) in layout.items() if k.startswith(prefix)}
+            check_map_arrays(path, {**sub, "map_id": map_id}, prefix)  # members there, dtypes
+            inline[str(map_id)] = prefix
+    return _summary(d, inline)
+
+
+def _is_count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+def _record(rec: Any) -> ShardRecord | None:
+    """A shard record of an old manifest, if it is one (a file with scenarios or an empty unit)."""
+    if not isinstance(rec, dict) or not isinstance(rec.get("file"), str):
+        return None
+    if not isinstance(rec.get("unit"), str) or not _is_count(rec.get("scenarios")):
+        return None
+    if not rec["file"] and rec["scenarios"]:
+        return None
+    return ShardRecord(rec["file"], rec["scenarios"], rec["unit"])
+
+
+def _remove(path: Path) -> None:
+    """Remove a file or a link (never what a link points to, never a folder)."""
+    if path.is_symlink() or path.is_file():
+        path.unlink(missing_ok=True)
+
+
+def _map_problem(out: Path, map_id: str, rel: str) -> str | None:
+    """Why the map file ``rel`` of ``map_id`` cannot be kept on resume (None when it can)."""
+    why = archive_path(rel, "maps")
+    if why:
+        return f"{rel} {why}"
+    path = out / rel
+    try:
+        layout = verified_headers(path)
+        stored = read_npz(path, ["map_id"]).get("map_id", np.zeros(0, np.str_))
+        check_map_arrays(
+            path, {**{k: np.zeros(0, dt) for k, (_, dt) in layout.items()}, "map_id": stored}, ""
+        )
+    except InputError as e:
+        return str(e)
+    return None if str(stored) == map_id else f"{path}: map_id {str(stored)!r}, expected {map_id!r}"
+
+
 class DatasetWriter:
     """Writes a dataset folder; resumable.
 
     Call :meth:`add_map` for each map, :meth:`write_shard` for each batch of scenarios (tagged
     with the unit of work that produced it), then :meth:`finish`. If ``out`` holds an incomplete
-    dataset written with the same ``settings``, the writer resumes it: :attr:`done_units` lists
-    the units already written. A complete dataset or other settings are refused unless
-    ``overwrite``.
+    dataset written with the same ``settings``, the writer resumes it after checking what is on
+    disk: a shard that is missing, unreadable, damaged or holds another number of scenarios than
+    recorded is dropped (listed in :attr:`dropped` with the reason; its file is removed), and so is
+    a shard whose scenarios use a map that no kept file holds; a map file that does not read back
+    is forgotten (so :meth:`add_map` writes it again). :attr:`done_units` then lists the units of
+    the shards kept, and the counts (scenarios, types, splits) and maps are rebuilt from them.
+    Temporary files of a killed writer and shard files the manifest does not list are removed;
+    new shards take numbers never used before in the folder. :meth:`drop_units` forgets more units
+    (e.g. a batch whose other shards were dropped). A complete dataset or other settings are
+    refused unless ``overwrite``.
     """
 
     def __init__(self, out: Path, source: str, settings: dict[str, Any], overwrite: bool = False):
@@ -291,6 +403,10 @@ class DatasetWriter:
         self.maps: dict[str, str] = {}
         self.counts: Counter[str] = Counter()
         self.split_counts: Counter[str] = Counter()
+        self.dropped: list[tuple[str, str]] = []  # (shard file or map id, why) dropped on resume
+        self._summaries: dict[str, _Summary] = {}  # shard file -> what it holds
+        self._num_scenarios = 0
+        self._next_shard = 0
         self._prepare(overwrite)
 
     def _prepare(self, overwrite: bool) -> None:
@@ -300,22 +416,20 @@ class DatasetWriter:
         manifest = out / MANIFEST
         if manifest.exists() and not overwrite:
             try:
-                old = json.loads(manifest.read_text())
-            except (OSError, json.JSONDecodeError) as e:
-                raise InputError(f"{manifest}: unreadable manifest ({e}); use --overwrite") from None
-            if old.get("complete"):
+                old = load_json_object(manifest)
+            except InputError as e:
+                raise InputError(f"{e}; use --overwrite to start again") from None
+            complete = old.get("complete")
+            if complete is True:
                 raise InputError(f"--out {out}: holds a complete dataset; use --overwrite to replace it")
+            if complete is not False:
+                raise InputError(f"{manifest}: complete: {complete!r}, expected false; use --overwrite")
             if old.get("settings") != self.settings or old.get("source") != self.source:
                 raise InputError(
                     f"--out {out}: holds an unfinished dataset made with other settings; "
                     "use the same arguments to resume or --overwrite to start again"
                 )
-            self.shards = [ShardRecord(**r) for r in old.get("shards", [])]
-            self.shards = [r for r in self.shards if (out / r.file).exists()]
-            self.maps = dict(old.get("maps", {}))
-            self.counts = Counter(old.get("types", {}))
-            self.split_counts = Counter(old.get("splits", {}))
-            self._num_scenarios = sum(r.scenarios for r in self.shards)
+            self._resume(old)
             return
         if out.exists() and overwrite:
             if manifest.exists() or not any(out.iterdir()):
@@ -334,8 +448,104 @@ class DatasetWriter:
             probe.unlink()
         except OSError as e:
             raise InputError(f"--out {out}: not writable ({e.strerror or e})") from None
-        self._num_scenarios = 0
         self._write_manifest(complete=False)
+
+    def _resume(self, old: dict[str, Any]) -> None:
+        """Keep what the old manifest lists and the disk holds intact; forget the rest."""
+        used = [old["next_shard"] if _is_count(old.get("next_shard")) else 0]
+        records = old.get("shards") if isinstance(old.get("shards"), list) else []
+        for rec in records:
+            r = _record(rec)
+            if r is None:
+                self.dropped.append((repr(rec)[:80], "not a shard record"))
+                continue
+            number = SHARD_NAME.fullmatch(Path(r.file).name)
+            used.append(int(number[1]) + 1 if number else 0)
+            if not r.file:  # a unit that wrote no scenarios
+                self.shards.append(r)
+                continue
+            try:
+                self._summaries[r.file] = self._kept(r)
+            except InputError as e:
+                self.dropped.append((r.file, str(e)))
+                continue
+            self.shards.append(r)
+        maps = old.get("maps") if isinstance(old.get("maps"), dict) else {}
+        for map_id, rel in maps.items():
+            if isinstance(rel, str) and "#" not in rel:
+                why = _map_problem(self.out, str(map_id), rel)
+                if why is None:
+                    self.maps[str(map_id)] = rel
+                else:
+                    self.dropped.append((str(map_id), why))
+                    if archive_path(rel, "maps") is None:
+                        _remove(self.out / rel)
+        shards = self.out / "shards"
+        for f in shards.iterdir() if shards.is_dir() else []:
+            number = SHARD_NAME.fullmatch(f.name)
+            used.append(int(number[1]) + 1 if number else 0)
+        self._next_shard = max(used)
+        self._forget(set())
+
+    def _kept(self, r: ShardRecord) -> _Summary:
+        """What the shard of record ``r`` holds, if it can be kept (else InputError)."""
+        why = archive_path(r.file, "shards")
+        if why:
+            raise InputError(f"{r.file} {why}")
+        if r.file in self._summaries:
+            raise InputError(f"{r.file} is listed twice")
+        path = self.out / r.file
+        if path.is_symlink() and not path.resolve().is_relative_to(self.out.resolve()):
+            raise InputError(f"{path}: a link out of the dataset folder")
+        return inspect_shard(path, r.scenarios)
+
+    def _forget(self, units: set[str]) -> None:
+        """Drop the shards of ``units`` and every shard that uses a map no kept file holds, remove
+        the files the manifest does not list, rebuild the counts and write the manifest."""
+        self.shards = [r for r in self.shards if r.unit not in units]
+        while True:
+            held = {m for m, ref in self.maps.items() if "#" not in ref}
+            held |= {m for r in self.shards if r.file for m in self._summaries[r.file].inline}
+            lost = [r for r in self.shards if r.file and not self._summaries[r.file].uses <= held]
+            if not lost:
+                break
+            for r in lost:
+                gone = sorted(self._summaries[r.file].uses - held)
+                self.dropped.append((r.file, f"its scenarios use map(s) {gone[:3]} whose file was lost"))
+            self.shards = [r for r in self.shards if r not in lost]
+        kept = {r.file for r in self.shards if r.file}
+        self._summaries = {f: s for f, s in self._summaries.items() if f in kept}
+        shards = self.out / "shards"
+        for folder in (self.out, shards, self.out / "maps"):
+            for f in folder.iterdir() if folder.is_dir() else []:
+                stale = (f.name.startswith(".") and f.name.endswith(".tmp")) or f.name.endswith(".part")
+                listed = f"shards/{f.name}" in kept
+                unlisted = folder == shards and SHARD_NAME.fullmatch(f.name) and not listed
+                if stale or unlisted:
+                    _remove(f)
+        self._rebuild()
+        self._write_manifest(complete=False)
+
+    def _rebuild(self) -> None:
+        """Counts and inline maps from the summaries of the shards kept."""
+        self.counts, self.split_counts = Counter(), Counter()
+        self.maps = {m: ref for m, ref in self.maps.items() if "#" not in ref}
+        self._num_scenarios = 0
+        for r in self.shards:
+            if r.file:
+                s = self._summaries[r.file]
+                self.counts.update(s.types)
+                self.split_counts.update(s.splits)
+                self._num_scenarios += r.scenarios
+                for map_id, prefix in s.inline.items():
+                    self.maps.setdefault(map_id, f"{r.file}#{prefix}")
+
+    def drop_units(self, units: Iterable[str]) -> None:
+        """Forget the shards of ``units`` (their files are removed), so that they are written
+        again; shards that use a map stored in one of them go too. Counts and maps are rebuilt."""
+        units = set(units)
+        if any(r.unit in units for r in self.shards):
+            self._forget(units)
 
     @property
     def done_units(self) -> set[str]:
@@ -345,14 +555,25 @@ class DatasetWriter:
     def num_scenarios(self) -> int:
         return self._num_scenarios
 
+    def scenario_ids(self) -> set[str]:
+        """Ids of the scenarios in the shards kept and written so far (read back from them)."""
+        out: set[str] = set()
+        for r in self.shards:
+            if r.file:
+                out.update(read_npz(self.out / r.file, ["scenario_id"])["scenario_id"].tolist())
+        return out
+
+    def _new_shard_name(self) -> str:
+        rel = f"shards/shard_{self._next_shard:05d}.npz"
+        self._next_shard += 1
+        return rel
+
     def add_map(self, map_data: MapData, extra_files: dict[str, bytes] | None = None) -> None:
         """Store a map once (and files beside it, e.g. ``{".net.xml.gz": data}``)."""
         if map_data.map_id in self.maps:
             return
         for suffix, data in (extra_files or {}).items():
-            _atomic_write_bytes(
-                self.out / "maps" / f"{map_data.map_id}{suffix}", lambda f, d=data: f.write(d)
-            )
+            atomic_write(self.out / "maps" / f"{map_data.map_id}{suffix}", lambda f, d=data: f.write(d))
         rel = f"maps/{map_data.map_id}.npz"
         _save_npz(self.out / rel, map_to_arrays(map_data))
         self.maps[map_data.map_id] = rel
@@ -366,7 +587,7 @@ class DatasetWriter:
         if unit in self.done_units:
             raise ValueError(f"unit {unit!r} was already written")
         if scenarios:
-            rel = f"shards/shard_{len(self.shards):05d}.npz"
+            rel = self._new_shard_name()
             arrays = scenarios_to_arrays(scenarios, splits)
             inline: dict[str, str] = {}
             for s in scenarios:
@@ -374,10 +595,11 @@ class DatasetWriter:
                 if mid in self.maps or mid in inline:
                     continue
                 prefix = f"map{len(inline)}."
-                inline[mid] = f"{rel}#{prefix}"
+                inline[mid] = prefix
                 arrays.update({prefix + k: v for k, v in map_to_arrays(s.map).items()})
             _save_npz(self.out / rel, arrays)
-            self.maps.update(inline)
+            self.maps.update({mid: f"{rel}#{prefix}" for mid, prefix in inline.items()})
+            self._summaries[rel] = _summary(arrays, inline)
         else:
             rel = ""
         self.shards.append(ShardRecord(rel, len(scenarios), unit))
@@ -394,18 +616,21 @@ class DatasetWriter:
         shard; ``inline_maps`` maps ids of maps stored inside it to their prefix (``map0.``)."""
         if unit in self.done_units:
             raise ValueError(f"unit {unit!r} was already written")
-        rel = f"shards/shard_{len(self.shards):05d}.npz"
+        rel = self._new_shard_name()
         dst = self.out / rel
         _link_or_copy(src, dst)
-        with np.load(dst, allow_pickle=False) as z:
-            splits = [str(x) for x in z["split"]]
-        if len(splits) != scenarios:
-            raise InputError(f"{src}: {len(splits)} scenarios, its manifest says {scenarios}")
+        d = read_npz(dst, ["split", "map_id"])
+        if "split" not in d or "map_id" not in d or len(d["split"]) != scenarios:
+            dst.unlink()
+            raise InputError(f"{src}: {len(d.get('split', []))} scenarios, its manifest says {scenarios}")
         self.maps.update({mid: f"{rel}#{prefix}" for mid, prefix in inline_maps.items()})
+        self._summaries[rel] = _Summary(
+            Counter(d["split"].tolist()), Counter(types), set(d["map_id"].tolist()), dict(inline_maps)
+        )
         self.shards.append(ShardRecord(rel, scenarios, unit))
         self._num_scenarios += scenarios
         self.counts.update(types)
-        self.split_counts.update(splits)
+        self.split_counts.update(d["split"].tolist())
         self._write_manifest(complete=False)
 
     def add_map_file(self, map_id: str, files: list[Path]) -> None:
@@ -430,10 +655,11 @@ class DatasetWriter:
             "settings": self.settings,
             "maps": self.maps,
             "shards": [r.__dict__ for r in self.shards],
+            "next_shard": self._next_shard,
             **(extra or {}),
         }
         text = json.dumps(manifest, indent=1).encode()
-        _atomic_write_bytes(self.out / MANIFEST, lambda f: f.write(text))
+        atomic_write(self.out / MANIFEST, lambda f: f.write(text))
         return manifest
 
 
@@ -441,27 +667,31 @@ class DatasetWriter:
 # reader
 
 
+def _check_scenario(path: Path, s: Scenario) -> None:
+    """What a shard's arrays alone cannot show: route and traffic-light lanes within the map
+    (the agents were checked with the whole shard, :func:`~int2planner.store.checks.check_shard`)."""
+    try:
+        lanes = s.map.num_lanes
+        for name, arr in (("route.primary", s.route.primary), ("route.secondary", s.route.secondary.values)):
+            if arr.size and (arr.min() < 0 or arr.max() >= lanes):
+                bad = int(arr.max() if arr.max() >= lanes else arr.min())
+                raise ValueError(f"{name}: lane index {bad}, the map has {lanes} lanes")
+        s.traffic_lights.validate(lanes, s.agents.num_steps)
+    except ValueError as e:
+        raise InputError(f"{path}: scenario {s.scenario_id}: {e}") from None
+
+
 class Dataset:
-    """Read access to a dataset folder: streaming over shards, lookup by id, maps cached."""
+    """Read access to a dataset folder: streaming over shards, lookup by id, maps cached.
+
+    Every file is checked as it is read (see :mod:`int2planner.store.checks`): a damaged,
+    inconsistent or foreign dataset raises :class:`InputError` naming the file and the field."""
 
     def __init__(self, root: Path | str, allow_incomplete: bool = False):
         self.root = Path(root)
-        path = self.root / MANIFEST
-        if not path.is_file():
-            raise InputError(f"{self.root}: not a dataset (no {MANIFEST})")
-        try:
-            self.manifest: dict[str, Any] = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise InputError(f"{path}: unreadable manifest ({e})") from None
-        version = self.manifest.get("format_version")
-        if version != FORMAT_VERSION:
-            raise InputError(f"{path}: format_version {version}, this int2planner reads {FORMAT_VERSION}")
-        if not self.manifest.get("complete") and not allow_incomplete:
-            raise InputError(
-                f"{self.root}: incomplete dataset (its writer was interrupted); "
-                "rerun the same command to resume it"
-            )
+        self.manifest: dict[str, Any] = read_manifest(self.root, allow_incomplete)
         self.source: str = self.manifest["source"]
+        self._records = [(k, r) for k, r in enumerate(self.manifest["shards"]) if r["file"]]
         self._maps: dict[str, MapData] = {}
         self._index: dict[str, tuple[int, int]] | None = None
 
@@ -470,47 +700,101 @@ class Dataset:
 
     @property
     def shard_files(self) -> list[Path]:
-        return [self.root / r["file"] for r in self.manifest["shards"] if r["file"]]
+        return [self.root / r["file"] for _, r in self._records]
 
-    def map(self, map_id: str, shard: dict[str, np.ndarray] | None = None) -> MapData:
+    def _inside(self, path: Path, field: str) -> Path:
+        """``path`` once it is known to exist inside the dataset folder (links out are refused)."""
+        try:
+            real, root = path.resolve(strict=True), self.root.resolve(strict=True)
+        except FileNotFoundError:
+            raise InputError(f"{path}: missing ({MANIFEST} {field} lists it)") from None
+        except (OSError, RuntimeError) as e:
+            raise InputError(f"{path}: cannot be opened ({one_line(f'{type(e).__name__}: {e}')})") from None
+        if not real.is_relative_to(root):
+            raise InputError(f"{path}: a link to {real}, outside the dataset folder ({MANIFEST} {field})")
+        return path
+
+    def shard_record(self, k: int) -> dict[str, Any]:
+        """The manifest record (file, scenarios, unit) of shard ``k`` (of :attr:`shard_files`)."""
+        return self._records[k][1]
+
+    def shard_path(self, k: int) -> Path:
+        """The file of shard ``k``, once it is known to exist inside the dataset folder."""
+        pos, rec = self._records[k]
+        return self._inside(self.root / rec["file"], f"shards[{pos}].file")
+
+    def _columns(self, k: int, names: tuple[str, ...]) -> dict[str, np.ndarray]:
+        """Some columns of shard ``k`` (``scenario_id`` among them), their shapes checked."""
+        pos, rec = self._records[k]
+        path = self.shard_path(k)
+        d = read_npz(path, names)
+        layout = {n: (v.shape, v.dtype) for n, v in d.items()}
+        check_shard_layout(path, layout, rec["scenarios"], f"{MANIFEST} shards[{pos}].scenarios", names)
+        return d
+
+    def _shard(self, k: int) -> dict[str, np.ndarray]:
+        pos, rec = self._records[k]
+        path = self.shard_path(k)
+        d = read_npz(path)
+        check_shard(path, d, rec["scenarios"], f"{MANIFEST} shards[{pos}].scenarios")
+        return d
+
+    def map(self, map_id: str) -> MapData:
         """The map ``map_id`` (maps in their own files are cached; maps stored inside a shard
         are cached a few at a time, so that streaming stays flat in memory)."""
+        return self._map(map_id, None, "")
+
+    def _map(self, map_id: str, shard: dict[str, np.ndarray] | None, shard_file: str) -> MapData:
         if map_id in self._maps:
             self._maps[map_id] = self._maps.pop(map_id)  # most recently used last
             return self._maps[map_id]
         rel = self.manifest["maps"].get(map_id)
         if rel is None:
-            raise InputError(f"{self.root}: scenario refers to unknown map {map_id!r}")
-        if "#" in rel:
-            file, prefix = rel.split("#", 1)
-            d = shard if shard is not None else _load_npz(self.root / file)
-            m = map_from_arrays({k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)})
+            where = self.root / shard_file if shard_file else self.root / MANIFEST
+            raise InputError(f"{where}: map_id: {map_id!r} is not in {MANIFEST} maps")
+        file, _, prefix = rel.partition("#")
+        path = self._inside(self.root / file, f"maps[{map_id!r}]")
+        if prefix:
+            d = shard if shard is not None and file == shard_file else read_npz(path)
+            d = {k[len(prefix) :]: v for k, v in d.items() if k.startswith(prefix)}
+        else:
+            d = read_npz(path)
+        check_map_arrays(path, d, prefix)
+        try:
+            m = map_from_arrays(d)
+            m.validate()
+        except ValueError as e:
+            raise InputError(f"{path}: map {map_id!r}{f' ({prefix}*)' if prefix else ''}: {e}") from None
+        if m.map_id != map_id:
+            raise InputError(f"{path}: {prefix}map_id: {m.map_id!r}, {MANIFEST} maps lists it as {map_id!r}")
+        if prefix:
             while len(self._maps) >= MAP_CACHE_SIZE:
                 self._maps.pop(next(iter(self._maps)))
-        else:
-            m = map_from_arrays(_load_npz(self.root / rel))
         self._maps[map_id] = m
         return m
 
     def map_file(self, map_id: str, suffix: str) -> Path:
         return self.root / "maps" / f"{map_id}{suffix}"
 
-    def _shard(self, k: int) -> dict[str, np.ndarray]:
-        return _load_npz(self.shard_files[k])
+    def _scenario(self, k: int, d: dict[str, np.ndarray], i: int) -> Scenario:
+        file = self._records[k][1]["file"]
+        s = scenario_from_arrays(d, i, self._map(str(d["map_id"][i]), d, file), self.source)
+        _check_scenario(self.root / file, s)
+        return s
 
     def iter_shard(self, k: int, split: str | None = None) -> Iterator[Scenario]:
         d = self._shard(k)
         for i in range(len(d["scenario_id"])):
             if split is not None and str(d["split"][i]) != split:
                 continue
-            yield scenario_from_arrays(d, i, self.map(str(d["map_id"][i]), d), self.source)
+            yield self._scenario(k, d, i)
 
     def __iter__(self) -> Iterator[Scenario]:
         return self.iter(split=None)
 
     def iter(self, split: str | None = None) -> Iterator[Scenario]:
         """Stream all scenarios (of one split), one shard in memory at a time."""
-        for k in range(len(self.shard_files)):
+        for k in range(len(self._records)):
             yield from self.iter_shard(k, split)
 
     def ids(self) -> list[str]:
@@ -519,13 +803,9 @@ class Dataset:
     def scenario_types(self, split: str | None = None) -> dict[str, tuple[str, ...]]:
         """Scenario id -> its types (of one split, all when None), reading only those columns."""
         out: dict[str, tuple[str, ...]] = {}
-        for f in self.shard_files:
-            try:
-                with np.load(f, allow_pickle=False) as z:
-                    ids, splits, types = z["scenario_id"], z["split"], z["types"]
-            except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
-                raise InputError(f"{f}: unreadable dataset file ({e})") from None
-            for sid, sp, ty in zip(ids.tolist(), splits.tolist(), types.tolist(), strict=True):
+        for k in range(len(self._records)):
+            d = self._columns(k, ("scenario_id", "split", "types"))
+            for sid, sp, ty in zip(d["scenario_id"].tolist(), d["split"].tolist(), d["types"].tolist()):
                 if split is None or sp == split:
                     out[sid] = tuple(t for t in ty.split(",") if t)
         return out
@@ -533,10 +813,9 @@ class Dataset:
     def _build_index(self) -> dict[str, tuple[int, int]]:
         if self._index is None:
             index: dict[str, tuple[int, int]] = {}
-            for k, f in enumerate(self.shard_files):
-                with np.load(f, allow_pickle=False) as z:
-                    for i, sid in enumerate(z["scenario_id"].tolist()):
-                        index[sid] = (k, i)
+            for k in range(len(self._records)):
+                for i, sid in enumerate(self._columns(k, ("scenario_id",))["scenario_id"].tolist()):
+                    index[sid] = (k, i)
             self._index = index
         return self._index
 
@@ -546,8 +825,7 @@ class Dataset:
             sample = ", ".join(list(index)[:3])
             raise InputError(f"--scenario {scenario_id}: not in {self.root} (ids look like: {sample})")
         k, i = index[scenario_id]
-        d = self._shard(k)
-        return scenario_from_arrays(d, i, self.map(str(d["map_id"][i]), d), self.source)
+        return self._scenario(k, self._shard(k), i)
 
     def info(self) -> dict[str, Any]:
         """The ``info --json`` summary."""
@@ -557,9 +835,9 @@ class Dataset:
             "source": m["source"],
             "scenarios": m["scenarios"],
             "types": m["types"],
-            "splits": m.get("splits", {}),
+            "splits": m["splits"],
             "complete": m["complete"],
-            "maps": len(m.get("maps", {})),
-            "shards": len(self.shard_files),
-            "settings": m.get("settings", {}),
+            "maps": len(m["maps"]),
+            "shards": len(self._records),
+            "settings": m["settings"],
         }

@@ -1,20 +1,20 @@
 """Merge datasets into one (e.g. grid, random, spider and OpenStreetMap networks for training).
 
 Maps and shards are hard-linked where the file system allows (copied otherwise) under new shard
-names; the manifest sums the counts and records every source's settings. Resumable like every
+names, each checked first (a damaged source file stops the merge with its name); the manifest sums
+the counts and records every source's settings. Resumable like every
 writer: a killed merge leaves ``"complete": false`` and the same command finishes it.
 """
 
 from __future__ import annotations
 
-from collections import Counter
+import glob
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from int2planner.errors import InputError
-from int2planner.store.dataset import Dataset, DatasetWriter
+from int2planner.store.checks import MANIFEST
+from int2planner.store.dataset import Dataset, DatasetWriter, inspect_shard
 
 
 def merge_datasets(sources: list[Path], out: Path, overwrite: bool = False) -> dict[str, Any]:
@@ -41,18 +41,15 @@ def merge_datasets(sources: list[Path], out: Path, overwrite: bool = False) -> d
         maps: dict[str, str] = d.manifest["maps"]
         for map_id, rel in maps.items():
             if "#" not in rel:  # maps inside shards follow their shard
-                writer.add_map_file(map_id, sorted((d.root / "maps").glob(f"{map_id}.*")))
-        for rec in d.manifest["shards"]:
+                d.map(map_id)  # read and checked: a damaged map is not taken over
+                writer.add_map_file(map_id, sorted((d.root / "maps").glob(f"{glob.escape(map_id)}.*")))
+        for j in range(len(d.shard_files)):
+            rec = d.shard_record(j)
             unit = f"{k}:{rec['unit']}"
-            if unit in done or not rec["file"]:
+            if unit in done:
                 continue
+            path = d.shard_path(j)
+            held = inspect_shard(path, int(rec["scenarios"]), str(d.root / MANIFEST))
             inline = {m: w.split("#", 1)[1] for m, w in maps.items() if w.startswith(rec["file"] + "#")}
-            with np.load(d.root / rec["file"], allow_pickle=False) as z:
-                types = Counter(t for row in _types(z) for t in row)
-            writer.add_shard_file(d.root / rec["file"], int(rec["scenarios"]), unit, inline, dict(types))
+            writer.add_shard_file(path, int(rec["scenarios"]), unit, inline, dict(held.types))
     return writer.finish()
-
-
-def _types(z: Any) -> list[list[str]]:
-    """Scenario types per scenario of an open shard (the comma-joined ``types`` column)."""
-    return [[t for t in str(x).split(",") if t] for x in z["types"]]

@@ -27,8 +27,10 @@ and continues where it stopped.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +41,7 @@ from int2planner.features.batch import FeatureBatch, collate
 from int2planner.features.builder import FeatureBuilder, PlannerFeatures, PlannerTargets
 from int2planner.features.config import FeatureConfig
 from int2planner.features.intentions import IntentionPoints
+from int2planner.procs import loader_worker_init
 from int2planner.store import Dataset
 
 
@@ -174,7 +177,8 @@ class ScenarioStream(IterableDataset):
 
 
 def make_loader(stream: ScenarioStream, batch_size: int, num_workers: int) -> DataLoader:
-    """A DataLoader of :class:`FeatureBatch` over ``stream`` (each worker batches its own samples)."""
+    """A DataLoader of :class:`FeatureBatch` over ``stream`` (each worker batches its own samples;
+    workers end with the process that iterates the loader, even on ``kill -9`` of it)."""
     return DataLoader(
         stream,
         batch_size=batch_size,
@@ -182,6 +186,7 @@ def make_loader(stream: ScenarioStream, batch_size: int, num_workers: int) -> Da
         collate_fn=collate,
         persistent_workers=False,
         prefetch_factor=2 if num_workers else None,
+        worker_init_fn=partial(loader_worker_init, os.getpid()) if num_workers else None,
     )
 
 

@@ -17,6 +17,7 @@ from int2planner.geometry import box_corners
 from int2planner.scenario.containers import Scenario
 from int2planner.scenario.lanegraph import route_polyline
 from int2planner.scenario.types import AgentType, AreaKind, LaneKind, TrafficLightState
+from int2planner.store.dataset import atomic_write
 
 TYPE_COLORS = {
     AgentType.CAR: "#1f77b4",
@@ -157,6 +158,8 @@ def render_scenario(scenario: Scenario, out: Path, radius_m: float = 70.0, dpi: 
     ]
     ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.85)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi)
-    plt.close(fig)
+    try:  # through a temporary sibling: a failed render leaves no half-written image
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(out, lambda f: fig.savefig(f, dpi=dpi, format="png"))
+    finally:
+        plt.close(fig)

@@ -38,6 +38,7 @@ CLASSES: tuple[ClassDemand, ...] = (
     ClassDemand("moped", "moped", 4.0, (1.9, 2.6), (0.8, 1.2), (8.0, 12.0), 3),
 )
 PEDESTRIAN_DENSITY = 45.0
+CAR_MIN_DISTANCE_M = 150.0  # straight line from a trip's first junction to its last
 
 
 def write_vtypes(path: Path, rng: np.random.Generator) -> None:
@@ -94,9 +95,11 @@ def _random_trips(net: Path, out: Path, seed: int, end_s: float, args: list[str]
     )
 
 
-def write_trips(net: Path, folder: Path, seed: int, end_s: float, density_scale: float = 1.0) -> list[Path]:
+def write_trips(
+    net: Path, folder: Path, seed: int, end_s: float, density_scale: float = 1.0, label: str | None = None
+) -> list[Path]:
     """Random trips for every class and pedestrians over [0, end_s]; returns the files to load
-    (the vehicle-type file first)."""
+    (the vehicle-type file first). ``label`` names the network in errors (default: its file name)."""
     rng = np.random.default_rng([seed, 11])
     vtypes = folder / "vtypes.add.xml"
     write_vtypes(vtypes, rng)
@@ -113,7 +116,7 @@ def write_trips(net: Path, folder: Path, seed: int, end_s: float, density_scale:
             "--fringe-factor",
             "5",
             "--min-distance",
-            "150",
+            f"{CAR_MIN_DISTANCE_M:g}",
             "--validate",
             "--remove-loops",
             "--additional-files",
@@ -125,7 +128,7 @@ def write_trips(net: Path, folder: Path, seed: int, end_s: float, density_scale:
             _random_trips(net, out, seed * 100 + k, end_s, args, f"randomTrips for {c.name}")
         except RuntimeError as e:
             if c.vclass == "passenger":
-                raise InputError(f"--network {net.name}: no car trips possible ({e})") from None
+                raise InputError(f"--network {label or net.name}: no car trips possible ({e})") from None
             continue  # the network has no room for this class (e.g. no bus-permitted edges)
         files.append(out)
     out = folder / "pedestrian.trips.xml"

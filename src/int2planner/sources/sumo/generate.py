@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import os
 import shutil
 import tempfile
 import time
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from int2planner.errors import InputError
+from int2planner.procs import die_with_parent
 from int2planner.scenario.containers import MapData, Scenario
 from int2planner.sources.sumo import demand, network
 from int2planner.sources.sumo.recorder import DT, record_run, sumo_options
@@ -127,7 +129,12 @@ def run_unit(config: GenerateConfig, run: int, quota: int) -> RunResult:
         map_id = _map_id(config, run)
         net = network.read_network(net_path, map_id)
         files = demand.write_trips(
-            net_path, folder, run_seed, config.warmup_s + config.record_s, config.density_scale
+            net_path,
+            folder,
+            run_seed,
+            config.warmup_s + config.record_s,
+            config.density_scale,
+            label=config.network,
         )
         stats["setup_s"] = time.perf_counter() - t_start
         spec = config.spec
@@ -193,14 +200,22 @@ def generate_dataset(
     if config.network_path is not None:
         # read the whole network before anything is written: a bad file must leave no dataset
         network.read_network(config.network_path, "check")
+    fresh = not out.exists()
     writer = DatasetWriter(out, source="sumo", settings=settings, overwrite=overwrite)
     done = {r.unit: r.scenarios for r in writer.shards}
     bar = tqdm(total=config.scenarios, unit="scn", disable=not progress, initial=writer.num_scenarios)
     next_run = 0
     attempts = 0
     t0 = time.perf_counter()
-    ctx = get_context("spawn")
-    pool = ProcessPoolExecutor(config.workers, mp_context=ctx) if config.workers > 1 else None
+    pool = None
+    if config.workers > 1:
+        # spawn: one libsumo per process; workers end with this process (even on kill -9)
+        pool = ProcessPoolExecutor(
+            config.workers,
+            mp_context=get_context("spawn"),
+            initializer=die_with_parent,
+            initargs=(os.getpid(),),
+        )
     try:
         while True:
             # The plan depends on the arguments and on what earlier runs delivered, never on
@@ -226,6 +241,10 @@ def generate_dataset(
                 done[res.unit] = len(res.scenarios)
                 bar.update(len(res.scenarios))
                 del res  # do not hold one run's scenarios while the next one runs
+    except InputError:
+        if fresh:  # bad input found in a run (e.g. no car trips): leave no dataset folder behind
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     finally:
         bar.close()
         if pool is not None:

@@ -19,6 +19,8 @@ from int2planner.errors import InputError
 from int2planner.scenario.containers import MapData, Ragged
 from int2planner.scenario.types import AreaKind, LaneKind
 from int2planner.sources.sumo import tools
+from int2planner.sources.sumo.demand import CAR_MIN_DISTANCE_M
+from int2planner.sources.sumo.netcheck import check_network
 
 NETWORK_KINDS = ("grid", "random", "spider")
 VEHICLE_CLASSES = {"passenger", "bus", "truck", "trailer", "delivery", "coach", "taxi", "private", "evehicle"}
@@ -107,13 +109,16 @@ def generate_network(kind: str, seed: int, out: Path, grid_size: int = 5) -> Pat
 
 
 def check_network_file(path: Path) -> None:
-    """Raise InputError unless ``path`` is a readable SUMO network with drivable lanes."""
+    """Raise InputError unless ``path`` is a readable SUMO network with drivable lanes and room
+    for car trips (:func:`~int2planner.sources.sumo.netcheck.check_network`), before SUMO or
+    sumolib reads it."""
     if not path.exists():
         raise InputError(f"--network {path}: file not found")
     if not path.is_file():
         raise InputError(f"--network {path}: not a file")
     if not (path.name.endswith(".net.xml") or path.name.endswith(".net.xml.gz")):
         raise InputError(f"--network {path}: expected a SUMO .net.xml file")
+    check_network(path, CAR_MIN_DISTANCE_M)
 
 
 def file_digest(path: Path) -> str:
@@ -197,7 +202,10 @@ def read_network(path: Path, map_id: str) -> NetworkInfo:
             centers.append(shape)
             lefts.append(_offset_polyline(shape, half))
             rights.append(_offset_polyline(shape, -half))
-            kinds.append(_lane_kind(func, set(lane.getPermissions())))
+            allowed = set(lane.getPermissions())
+            if "all" in allowed:  # sumolib keeps allow="all" as the word itself
+                allowed = set(sumolib.net.lane.SUMO_VEHICLE_CLASSES)
+            kinds.append(_lane_kind(func, allowed))
             speeds.append(lane.getSpeed())
             lane_edge.append(edge.getID())
             sumo_lanes.append(lane)

@@ -9,6 +9,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from int2planner.errors import InputError
+from int2planner.procs import preexec_die_with_parent
 
 
 @lru_cache(maxsize=1)
@@ -43,8 +44,11 @@ def tool(name: str) -> str:
 
 
 def run(cmd: list[str], what: str, input_error: bool = False, cwd: Path | None = None) -> str:
-    """Run a SUMO program; raise (InputError if ``input_error``) with its last error line."""
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env(), cwd=cwd)
+    """Run a SUMO program; raise (InputError if ``input_error``) with its last error line.
+    The program ends with this process (:func:`~int2planner.procs.preexec_die_with_parent`)."""
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, env=sumo_env(), cwd=cwd, preexec_fn=preexec_die_with_parent()
+    )
     if proc.returncode != 0:
         lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
         errors = [ln for ln in lines if "error" in ln.lower()] or lines or ["(no output)"]
