@@ -130,8 +130,13 @@ def test_collision_classes_and_thresholds():
     assert no_ego_at_fault_collisions(ctx) == 0.0
 
 
-@pytest.mark.parametrize(("outside_m", "expected"), [(0.4, 0.0), (0.2, 1.0)], ids=["0.4m-off", "0.2m-off"])
+@pytest.mark.parametrize(
+    ("outside_m", "expected"),
+    [(0.4, 0.0), (0.32, 0.0), (0.28, 1.0), (0.2, 1.0)],
+    ids=["0.4m-off", "0.32m-off", "0.28m-off", "0.2m-off"],
+)
 def test_drivable_area(outside_m, expected):
+    """nuPlan's threshold: a corner 0.3 m or more outside the drivable area is a violation."""
     y = -1.75 - outside_m + 1.9 / 2  # right corners outside the right boundary of A_0 by outside_m
     ctx = episode(drive(30, y, 1.0))
     assert max_corner_distance_outside(ctx) == pytest.approx(outside_m, abs=1e-6)
