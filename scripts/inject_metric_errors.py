@@ -36,6 +36,7 @@ CASES: dict[str, tuple[str, list[tuple[str, str]]]] = {
     ),
 }
 TESTS = ["tests/test_metrics_closed_loop.py", "tests/test_metrics_mutation_closed_loop.py"]
+PYTEST = ["-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-m", "not sumo", *TESTS]
 
 
 def main() -> int:
@@ -55,7 +56,7 @@ def main() -> int:
                 text = text.replace(old, new)
             path.write_text(text)
             run = subprocess.run(
-                [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-m", "not sumo"] + TESTS,
+                [sys.executable, *PYTEST],
                 cwd=copy,
                 env=env,
                 capture_output=True,
