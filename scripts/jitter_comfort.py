@@ -15,29 +15,10 @@ import numpy as np
 
 from int2planner.metrics.closed_loop import EpisodeContext
 from int2planner.metrics.closed_loop.comfort import comfort_checks, comfort_signals
-from int2planner.planners.base import Planner, Trajectory
+from int2planner.planners.diagnostic import JitteryLogReplay
 from int2planner.planners.simple import LogReplayPlanner
 from int2planner.simulation.episode import EpisodeConfig, run_episode
 from int2planner.store import Dataset
-
-
-class JitteryLogReplay(Planner):
-    """The logged future, every point off by fresh N(0, 0.2 m) in x, y and N(0, 0.05 rad)."""
-
-    needs_oracle = True
-
-    def __init__(self, seed: int = 0) -> None:
-        self.inner = LogReplayPlanner()
-        self.rng = np.random.default_rng(seed)
-
-    def initialize(self, initialization) -> None:
-        self.inner.initialize(initialization)
-
-    def compute_trajectory(self, planner_input) -> Trajectory:
-        poses = self.inner.compute_trajectory(planner_input).poses.copy()
-        poses[:, :2] += self.rng.normal(0.0, 0.2, (len(poses), 2))
-        poses[:, 2] += self.rng.normal(0.0, 0.05, len(poses))
-        return Trajectory(poses)
 
 
 def main() -> None:

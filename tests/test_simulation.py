@@ -320,28 +320,6 @@ def test_a_dataset_that_cannot_be_simulated_exits_2_before_starting(
     assert not (tmp_path / "r.json").exists()
 
 
-class JitteryLogReplay(Planner):
-    """The logged future with every point off by N(0, 0.2 m) in x and y and N(0, 0.05 rad) in
-    heading, fresh at every step: the jitter of a learned plan on top of a perfect one."""
-
-    needs_oracle = True
-
-    def __init__(self) -> None:
-        from int2planner.planners.simple import LogReplayPlanner
-
-        self.inner = LogReplayPlanner()
-        self.rng = np.random.default_rng(0)
-
-    def initialize(self, initialization) -> None:
-        self.inner.initialize(initialization)
-
-    def compute_trajectory(self, planner_input) -> Trajectory:
-        poses = self.inner.compute_trajectory(planner_input).poses.copy()
-        poses[:, :2] += self.rng.normal(0.0, 0.2, (len(poses), 2))
-        poses[:, 2] += self.rng.normal(0.0, 0.05, len(poses))
-        return Trajectory(poses)
-
-
 def test_jittery_log_replay_scores_close_to_log_replay(cl_ds, tmp_path):
     """The tracker, not the jitter, must decide: 0.2 m of jitter on the expert's plan costs little.
 
@@ -352,7 +330,7 @@ def test_jittery_log_replay_scores_close_to_log_replay(cl_ds, tmp_path):
     from int2planner.metrics.closed_loop import combine
 
     clean = _run(cl_ds, tmp_path / "lr.json")
-    noisy = _run(cl_ds, tmp_path / "jit.json", planner="test_simulation:JitteryLogReplay")
+    noisy = _run(cl_ds, tmp_path / "jit.json", planner="int2planner.planners.diagnostic:JitteryLogReplay")
     assert noisy["failed"] == []
 
     def without_comfort(entry):
