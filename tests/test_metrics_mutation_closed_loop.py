@@ -599,6 +599,7 @@ def test_score_episode_details_of_an_at_fault_collision():
 
 
 def test_map_geometry_is_cached_per_map_object():
+    _CACHE.clear()  # earlier tests may have filled the cache to its limit
     m1, m2 = road_map(), road_map()
     g1 = map_geometry(m1)
     g2 = map_geometry(m2)
