@@ -112,3 +112,16 @@ if complete grid_s1_20k; then
     --out "$RUNS/ablation" --preset cpu --max-steps 1500 --workers 2 \
     --variants "route_all,cluster,route_primary,route_all / no prediction,route_all / K=1,route_all / K=2,route_all / K=6,route_all / seed 1,route_all / no RE,cluster / no RE"
 fi
+
+# 8. 2026-12-17: the grid test set again with nuPlan's comfort method and rear-axle convention
+#    (docs/benchmark.md), one worker, one thread; the old metric from commit f6a8891 for log replay
+mkdir -p "$RUNS/cl17"
+for m in nonreactive reactive; do
+  for p in log_replay idm pdm_closed int2planner; do
+    out="$RUNS/cl17/cl_grid_s9_${p}_$m.json"
+    [ -f "$out" ] || int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner "$p" --mode "$m" --out "$out" --workers 1 --quiet
+  done
+done
+python scripts/network_table.py "$RUNS/cl17" cl_grid_s9
+python scripts/jitter_comfort.py --data "$RUNS/data/cl_grid_s9" --limit 6
+python scripts/inject_metric_errors.py
