@@ -122,6 +122,13 @@ for m in nonreactive reactive; do
     [ -f "$out" ] || int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner "$p" --mode "$m" --out "$out" --workers 1 --quiet
   done
 done
+old="$RUNS/cl17/old_metric_f6a8891_cl_grid_s9_log_replay.json"
+if [ ! -f "$old" ]; then
+  git worktree add -f /tmp/int2planner_f6a8891 f6a8891
+  PYTHONPATH=/tmp/int2planner_f6a8891/src python -c "import sys; from int2planner.cli import main; sys.exit(main(sys.argv[1:]))" \
+    simulate --data "$RUNS/data/cl_grid_s9" --planner log_replay --mode nonreactive --out "$old" --workers 1 --quiet
+  git worktree remove --force /tmp/int2planner_f6a8891
+fi
 python scripts/network_table.py "$RUNS/cl17" cl_grid_s9
 python scripts/jitter_comfort.py --data "$RUNS/data/cl_grid_s9" --limit 6
 python scripts/inject_metric_errors.py
