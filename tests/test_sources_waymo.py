@@ -19,37 +19,11 @@ from int2planner.sources import tfrecord, waymo
 from int2planner.sources.common import scenarios_from_log
 from int2planner.sources.convert import convert_dataset
 from int2planner.store import Dataset
+from pbwire import _varint, f_bytes, f_double, f_float, f_varint
 from realdata import real_path
 
 # ---------------------------------------------------------------------------------------------
 # a tiny protobuf encoder (test side only)
-
-
-def _varint(v: int) -> bytes:
-    v &= (1 << 64) - 1
-    out = bytearray()
-    while True:
-        b = v & 0x7F
-        v >>= 7
-        out.append(b | (0x80 if v else 0))
-        if not v:
-            return bytes(out)
-
-
-def f_varint(n: int, v: int) -> bytes:
-    return _varint(n << 3) + _varint(v)
-
-
-def f_bytes(n: int, b: bytes) -> bytes:
-    return _varint(n << 3 | 2) + _varint(len(b)) + b
-
-
-def f_double(n: int, v: float) -> bytes:
-    return _varint(n << 3 | 1) + struct.pack("<d", v)
-
-
-def f_float(n: int, v: float) -> bytes:
-    return _varint(n << 3 | 5) + struct.pack("<f", v)
 
 
 def map_point(x: float, y: float) -> bytes:
