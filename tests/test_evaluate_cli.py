@@ -265,7 +265,7 @@ def test_failed_scenarios_count_zero_in_the_mean(tmp_path, monkeypatch):
 
     class FailsOnS1(ConstantVelocityPlanner):
         def compute_trajectory(self, planner_input):
-            if planner_input.history.ids[planner_input.ego_index] == "ego" and self._k == 1:
+            if self._k == 1:  # the second scenario
                 self._k += 1
                 raise RuntimeError("boom")
             self._k += 1
