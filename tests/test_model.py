@@ -21,6 +21,7 @@ from int2planner.model import Int2PlannerConfig, Int2PlannerModel, count_paramet
 from int2planner.model.io import load_model, save_model
 from int2planner.planners import planner_initialization_from_scenario, planner_input_from_scenario
 from int2planner.planners.int2planner import Int2Planner
+from int2planner.scenario.types import AgentState
 from synthetic_scenes import make_scenario
 
 torch.set_num_threads(2)
@@ -238,3 +239,23 @@ def test_planner_json_hides_the_ego_state_from_the_model(tmp_path):
     (tmp_path / "planner.json").write_text('{"ego": 1}')
     with pytest.raises(InputError, match="planner.json"):
         Int2Planner(tmp_path)
+
+
+def test_standstill_ego_state_is_hidden_only_while_the_ego_stands(tmp_path):
+    torch.manual_seed(0)
+    model = Int2PlannerModel(TINY).eval()
+    pts = IntentionPoints.default(TINY.features.num_agent_modes, TINY.features.num_ego_intentions)
+    save_model(tmp_path, model, TINY, pts)
+    for speed, hidden in ((0.0, True), (0.45, True), (0.55, False), (8.0, False)):
+        sc = make_scenario()
+        present = sc.agents.states[sc.ego_index, sc.current_index]
+        h = present[AgentState.HEADING]
+        present[AgentState.VX], present[AgentState.VY] = speed * np.cos(h), speed * np.sin(h)
+        init = planner_initialization_from_scenario(sc)
+        runs = {}
+        for mode in ("standstill", "dropped", "full"):
+            planner = Int2Planner(tmp_path, ego_state=mode)
+            planner.initialize(init)
+            runs[mode] = planner.compute_trajectory(planner_input_from_scenario(sc)).poses
+        same = "dropped" if hidden else "full"
+        np.testing.assert_array_equal(runs["standstill"], runs[same], err_msg=f"{speed} m/s")

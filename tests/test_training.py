@@ -3,8 +3,10 @@ exactly; the data stream shards by reader and resumes where it stopped; bad inpu
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -288,3 +290,28 @@ def _tiny_train_argv(dataset, out) -> list[str]:
         "0",
         "--quiet",
     ]
+
+
+def test_init_from_starts_from_the_runs_weights_config_and_intentions(dataset, tmp_path):
+    base = train(_cfg(dataset, tmp_path / "base", 2))
+    # a 1-step fine-tune at a vanishing learning rate keeps the weights it started from; the
+    # preset named is ignored: the model config and intention points are the base run's
+    cfg = replace(_cfg(dataset, tmp_path / "ft", 1), preset="cpu", lr=1e-12, init_from=base.run_dir)
+    ft = train(cfg)
+    assert (tmp_path / "ft" / "config.json").read_text() == (tmp_path / "base" / "config.json").read_text()
+    a, b = (
+        IntentionPoints.load(tmp_path / "base" / "intentions.npz"),
+        IntentionPoints.load(tmp_path / "ft" / "intentions.npz"),
+    )
+    np.testing.assert_array_equal(a.ego, b.ego)
+    w0, w1 = load_file(str(base.weights)), load_file(str(ft.weights))
+    assert set(w0) == set(w1)
+    for k in w0:
+        torch.testing.assert_close(w1[k], w0[k], rtol=1e-6, atol=1e-6, msg=k)
+    # a fresh run of the same steps does not: the weights came from --init-from
+    fresh = load_file(str(train(replace(_cfg(dataset, tmp_path / "fresh", 1), lr=1e-12)).weights))
+    assert any(not torch.equal(fresh[k], w0[k]) for k in w0)
+    with pytest.raises(InputError, match="init-from"):
+        replace(cfg, iterations=2)
+    argv = [*_tiny_train_argv(dataset, tmp_path / "bad"), "--init-from", str(tmp_path / "missing")]
+    assert main(argv) == 2

@@ -206,6 +206,13 @@ def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
 @click.option("--no-route-embedding", is_flag=True, help="Ablation: drop the Route Encoder.")
 @click.option("--no-prediction", is_flag=True, help="Ablation: plan only, without integrated prediction.")
 @click.option("--iterations", type=int, default=None, help="Ablation: decoder iterations K.")
+@click.option(
+    "--init-from",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Fine-tune: start from this run folder's weights, model config and intention points "
+    "(`bundled` for the checkpoint that ships with the package).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def train(
     data: Path,
@@ -232,11 +239,16 @@ def train(
     no_route_embedding: bool,
     no_prediction: bool,
     iterations: int | None,
+    init_from: Path | None,
     quiet: bool,
 ) -> None:
     """Train Int2Planner (resumes the run in --out); writes checkpoints and model.safetensors."""
+    from int2planner.planners.int2planner import DEFAULT_CHECKPOINT
     from int2planner.training import TrainConfig
     from int2planner.training import train as run_training
+
+    if init_from is not None and str(init_from) == "bundled":
+        init_from = DEFAULT_CHECKPOINT
 
     config = TrainConfig(
         data=data,
@@ -263,6 +275,7 @@ def train(
         route_embedding=False if no_route_embedding else None,
         integrated_prediction=False if no_prediction else None,
         iterations=iterations,
+        init_from=init_from,
         progress=not quiet,
     )
     result = run_training(config)

@@ -99,7 +99,8 @@ def plan_to_trajectory(
     return Trajectory(np.concatenate([xy, wrap_angle(heading[1:])[:, None]], axis=1))
 
 
-EGO_STATES = ("full", "dropped")
+EGO_STATES = ("full", "dropped", "standstill")
+STANDSTILL_SPEED = 0.5  # [m/s] below this present speed, ego_state "standstill" hides the ego state
 PLANNER_SETTINGS = "planner.json"  # inference settings that travel with a run folder's weights
 
 
@@ -115,6 +116,12 @@ def _planner_settings(checkpoint: Path) -> dict:
     if not isinstance(d, dict) or set(d) - {"ego_state"}:
         raise InputError(f"{f}: expected an object with the key ego_state")
     return d
+
+
+def _present_speed(planner_input: PlannerInput) -> float:
+    """The ego's present speed [m/s] in ``planner_input``."""
+    s = planner_input.history.states[planner_input.ego_index, -1]
+    return float(np.hypot(s[AgentState.VX], s[AgentState.VY]))
 
 
 def _warm_up_input(init: PlannerInitialization) -> PlannerInput:
@@ -152,8 +159,10 @@ class Int2Planner(Planner):
     ):
         """``output_iteration``: plan and predict with decoder iteration k (1-based) instead of the
         last one, K (the paper's "output of the k-th layer" ablation). ``ego_state``: ``full`` or
-        ``dropped`` (the ego's history and speed hidden, as in training with ``--ego-dropout``);
-        default: the run folder's ``planner.json`` if it has one, else ``full``."""
+        ``dropped`` (the ego's history and speed hidden, as in training with ``--ego-dropout``) or
+        ``standstill`` (hidden only while the ego's present speed is below ``STANDSTILL_SPEED``: a
+        model given its own standing state plans the logged "wait, then go", replanned forever;
+        docs/closed_loop.md); default: the run folder's ``planner.json`` if it has one, else ``full``."""
         loaded = load_model(checkpoint, map_location=device)
         settings = _planner_settings(Path(checkpoint))
         self.ego_state = ego_state or str(settings.get("ego_state", "full"))
@@ -192,7 +201,9 @@ class Int2Planner(Planner):
             raise RuntimeError("Int2Planner.compute_trajectory called before initialize")
         feats = self.builder.build(self._init, planner_input)
         batch = collate([feats]).to(self.device)
-        if self.ego_state == "dropped":
+        if self.ego_state == "dropped" or (
+            self.ego_state == "standstill" and _present_speed(planner_input) < STANDSTILL_SPEED
+        ):
             batch = drop_ego_state(batch, torch.ones(1, dtype=torch.bool, device=self.device))
         k = self.output_iteration
         out = self.model(batch, all_iterations=k is not None)

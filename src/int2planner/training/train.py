@@ -24,7 +24,7 @@ from int2planner.errors import InputError
 from int2planner.features.config import EgoIntention
 from int2planner.features.intentions import IntentionPoints, fit_intention_points
 from int2planner.model.config import Int2PlannerConfig, get_preset
-from int2planner.model.io import CONFIG, INTENTIONS, WEIGHTS, save_model
+from int2planner.model.io import CONFIG, INTENTIONS, WEIGHTS, LoadedModel, load_model, save_model
 from int2planner.store import Dataset
 from int2planner.training.data import ScenarioStream, StreamPosition, make_loader, split_counts
 from int2planner.training.schedule import LR_SCHEDULES
@@ -66,6 +66,8 @@ class TrainConfig:
     route_embedding: bool | None = None
     integrated_prediction: bool | None = None
     iterations: int | None = None
+    # fine-tuning: start from this run folder's weights, model config and intention points
+    init_from: Path | None = None
 
     def __post_init__(self) -> None:
         for name in ("max_steps", "devices", "batch_size", "val_every_n_steps", "checkpoint_every_n_steps"):
@@ -95,6 +97,9 @@ class TrainConfig:
             raise InputError(f"--ego-dropout {self.ego_dropout}: expected a probability in [0, 1)")
         if self.iterations is not None and self.iterations < 1:
             raise InputError(f"--iterations {self.iterations}: expected >= 1")
+        ablation = (self.ego_intention, self.route_embedding, self.integrated_prediction, self.iterations)
+        if self.init_from is not None and any(v is not None for v in ablation):
+            raise InputError("--init-from takes the model config of its run: no ablation switches with it")
 
 
 @dataclass(frozen=True)
@@ -105,17 +110,27 @@ class TrainResult:
     metrics: dict[str, float]
 
 
-def _resolve_config(cfg: TrainConfig) -> Int2PlannerConfig:
-    try:
-        model_cfg = get_preset(cfg.preset)
-    except KeyError as e:
-        raise InputError(f"--preset {cfg.preset}: {e.args[0]}") from None
-    model_cfg = model_cfg.with_ablation(
-        ego_intention=None if cfg.ego_intention is None else EgoIntention(cfg.ego_intention),
-        route_embedding=cfg.route_embedding,
-        integrated_prediction=cfg.integrated_prediction,
-        iterations=cfg.iterations,
-    )
+def _init_model(cfg: TrainConfig) -> LoadedModel | None:
+    """The run ``--init-from`` names, loaded (weights, config, intention points), or None."""
+    if cfg.init_from is None:
+        return None
+    return load_model(cfg.init_from)
+
+
+def _resolve_config(cfg: TrainConfig, init: LoadedModel | None = None) -> Int2PlannerConfig:
+    if init is not None:
+        model_cfg = init.config
+    else:
+        try:
+            model_cfg = get_preset(cfg.preset)
+        except KeyError as e:
+            raise InputError(f"--preset {cfg.preset}: {e.args[0]}") from None
+        model_cfg = model_cfg.with_ablation(
+            ego_intention=None if cfg.ego_intention is None else EgoIntention(cfg.ego_intention),
+            route_embedding=cfg.route_embedding,
+            integrated_prediction=cfg.integrated_prediction,
+            iterations=cfg.iterations,
+        )
     existing = cfg.out / CONFIG
     if existing.is_file():
         try:
@@ -130,9 +145,16 @@ def _resolve_config(cfg: TrainConfig) -> Int2PlannerConfig:
     return model_cfg
 
 
-def _intentions(cfg: TrainConfig, model_cfg: Int2PlannerConfig, ds: Dataset) -> IntentionPoints:
+def _intentions(
+    cfg: TrainConfig, model_cfg: Int2PlannerConfig, ds: Dataset, init: LoadedModel | None = None
+) -> IntentionPoints:
     path = cfg.out / INTENTIONS
     if path.is_file():
+        pts = IntentionPoints.load(path)
+    elif init is not None:
+        init_dir = Path(cfg.init_from or "")
+        init_dir = init_dir.parent if init_dir.suffix == ".safetensors" else init_dir
+        shutil.copyfile(init_dir / INTENTIONS, path)
         pts = IntentionPoints.load(path)
     elif cfg.intentions is not None:
         if not cfg.intentions.is_file():
@@ -189,7 +211,8 @@ def train(cfg: TrainConfig) -> TrainResult:
 
     from int2planner.training.module import Int2PlannerModule
 
-    model_cfg = _resolve_config(cfg)
+    init = _init_model(cfg)
+    model_cfg = _resolve_config(cfg, init)
     if not cfg.data.exists():
         raise InputError(f"--data {cfg.data}: no such folder")
     ds = Dataset(cfg.data)
@@ -200,7 +223,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     except OSError as e:
         raise InputError(f"--out {cfg.out}: cannot create ({e.strerror or e})") from None
     (cfg.out / CONFIG).write_text(model_cfg.to_json())
-    intentions = _intentions(cfg, model_cfg, ds)
+    intentions = _intentions(cfg, model_cfg, ds, init)
 
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     last = cfg.out / LAST_CKPT
@@ -231,6 +254,8 @@ def train(cfg: TrainConfig) -> TrainResult:
         val_loader = make_loader(val_stream, cfg.batch_size, min(cfg.num_workers, 1))
 
     module = Int2PlannerModule(model_cfg.to_dict(), **optimizer)
+    if init is not None and resume_step == 0:  # a resumed run has its own weights
+        module.model.load_state_dict(init.model.state_dict(), strict=True)
     checkpoint = ModelCheckpoint(
         dirpath=cfg.out / "checkpoints",
         filename="step{step}",
