@@ -387,15 +387,14 @@ def test_generate_resume_after_a_lost_shard_counts_each_scenario_once(tmp_path, 
 
     from int2planner.sources.sumo import generate
 
-    def fake_run(args):
-        config, run, quota = args
+    def fake_run(config, run, quota, on_steps=None):
         base = _scenarios(quota, offset=100 * run)
         m = dataclasses.replace(base[0].map, map_id=generate._map_id(config, run))
         scenarios = [dataclasses.replace(s, map=m) for s in base]
         splits = ["val" if k % 4 == 3 else "train" for k in range(quota)]
         return generate.RunResult(f"run{run:03d}", m, b"net", scenarios, splits)
 
-    monkeypatch.setattr(generate, "_run_unit_star", fake_run)
+    monkeypatch.setattr(generate, "run_unit", fake_run)
     config = generate.GenerateConfig(scenarios=40, max_per_run=10)
     full = generate.generate_dataset(config, tmp_path / "full", progress=False)
     out = tmp_path / "ds"

@@ -96,11 +96,11 @@ def test_interrupted_generate_resumes_to_the_same_content(tmp_path, monkeypatch)
     real = gen.run_unit
     calls: list[int] = []
 
-    def dies_on_second_run(config, run, quota):
+    def dies_on_second_run(config, run, quota, on_steps=None):
         calls.append(run)
         if run == 1:
             raise KeyboardInterrupt  # the user pressed ctrl-c during run 1
-        return real(config, run, quota)
+        return real(config, run, quota, on_steps)
 
     monkeypatch.setattr(gen, "run_unit", dies_on_second_run)
     with pytest.raises(KeyboardInterrupt):
@@ -109,13 +109,22 @@ def test_interrupted_generate_resumes_to_the_same_content(tmp_path, monkeypatch)
     with pytest.raises(Exception, match="incomplete"):
         Dataset(out)
     calls.clear()
-    monkeypatch.setattr(gen, "run_unit", lambda c, r, q: (calls.append(r), real(c, r, q))[1])
+    monkeypatch.setattr(gen, "run_unit", lambda c, r, q, o=None: (calls.append(r), real(c, r, q, o))[1])
     manifest = gen.generate_dataset(cfg, out, progress=False)
     assert calls[0] == 1 and 0 not in calls  # run 0 was not redone
     assert manifest["complete"] and manifest["scenarios"] == 23
     assert sorted(Dataset(out).ids()) == sorted(Dataset(straight).ids())
     for a, b in zip(Dataset(straight).shard_files, Dataset(out).shard_files, strict=True):
         assert a.read_bytes() == b.read_bytes()
+
+
+def test_a_run_reports_every_sumo_step_as_it_goes():
+    cfg = gen.GenerateConfig(network="grid", seed=6, scenarios=5, grid_size=2, warmup_s=20, record_s=25)
+    reports: list[int] = []
+    res = gen.run_unit(cfg, 0, 5, reports.append)
+    assert sum(reports) == gen.run_steps(cfg) == 450  # 20 s + 25 s at 0.1 s
+    assert len(reports) >= 4 and max(reports) <= 100  # several times during the run, not once at its end
+    assert res.scenarios
 
 
 @pytest.mark.parametrize(

@@ -15,10 +15,13 @@ import os
 import shutil
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FuturesTimeout
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
+from queue import Empty as EmptyQueue
 from typing import Any
 
 import numpy as np
@@ -112,8 +115,28 @@ def _map_id(config: GenerateConfig, run: int) -> str:
     return f"{name}-{digest}"
 
 
-def run_unit(config: GenerateConfig, run: int, quota: int) -> RunResult:
-    """One SUMO run: network, demand, simulation, and up to ``quota`` scenario windows."""
+def run_steps(config: GenerateConfig) -> int:
+    """SUMO steps [0.1 s] of one run (warm-up and recording): the unit of the progress bar."""
+    return round(config.warmup_s / DT) + round(config.record_s / DT)
+
+
+# in a pool worker: where run_unit reports its simulation steps (set by _init_worker)
+_PROGRESS_QUEUE: Any = None
+
+
+def _init_worker(parent_pid: int, queue: Any) -> None:
+    global _PROGRESS_QUEUE
+    die_with_parent(parent_pid)
+    _PROGRESS_QUEUE = queue
+
+
+def run_unit(
+    config: GenerateConfig, run: int, quota: int, on_steps: Callable[[int], None] | None = None
+) -> RunResult:
+    """One SUMO run: network, demand, simulation, and up to ``quota`` scenario windows;
+    ``on_steps(n)``: told as SUMO steps are done (in a pool worker, the progress queue is)."""
+    if on_steps is None and _PROGRESS_QUEUE is not None:
+        on_steps = _PROGRESS_QUEUE.put
     stats: dict[str, float] = {}
     t_start = time.perf_counter()
     run_seed = config.seed * 1000 + run
@@ -142,7 +165,9 @@ def run_unit(config: GenerateConfig, run: int, quota: int) -> RunResult:
         if config.horizon_s == 15:
             save_steps = set(range(0, round(config.record_s / DT), spec.stride_steps))
         t_sim = time.perf_counter()
-        rec = record_run(net_path, files, net, run_seed, config.warmup_s, config.record_s, save_steps)
+        rec = record_run(
+            net_path, files, net, run_seed, config.warmup_s, config.record_s, save_steps, on_steps
+        )
         stats["sim_s"] = time.perf_counter() - t_sim
         stats["agents"] = float(len(rec.ids))
         net_bytes = net_path.read_bytes()
@@ -175,10 +200,6 @@ def run_unit(config: GenerateConfig, run: int, quota: int) -> RunResult:
     )
 
 
-def _run_unit_star(args: tuple[GenerateConfig, int, int]) -> RunResult:
-    return run_unit(*args)
-
-
 def _run_index(unit: str) -> int:
     return int(unit.removeprefix("run"))
 
@@ -193,7 +214,9 @@ def plan_quotas(total: int, max_per_run: int, first_run: int) -> list[tuple[int,
 def generate_dataset(
     config: GenerateConfig, out: Path, overwrite: bool = False, progress: bool = True
 ) -> dict[str, Any]:
-    """Generate (or resume) a dataset in ``out``; returns the final manifest."""
+    """Generate (or resume) a dataset in ``out``; returns the final manifest. The progress bar
+    counts SUMO seconds simulated over all runs to do (so it moves during a run, with an ETA) and
+    shows the scenarios written."""
     from tqdm import tqdm
 
     settings = config.settings()
@@ -203,18 +226,27 @@ def generate_dataset(
     fresh = not out.exists()
     writer = DatasetWriter(out, source="sumo", settings=settings, overwrite=overwrite)
     done = {r.unit: r.scenarios for r in writer.shards}
-    bar = tqdm(total=config.scenarios, unit="scn", disable=not progress, initial=writer.num_scenarios)
+    bar = tqdm(total=0, unit="sim-s", unit_scale=DT, disable=not progress, dynamic_ncols=True)
+    written = writer.num_scenarios
+
+    def show(n: int) -> None:
+        bar.update(n)
+
+    def scenarios_line() -> None:
+        bar.set_postfix_str(f"{written}/{config.scenarios} scenarios", refresh=True)
+
+    scenarios_line()
     next_run = 0
     attempts = 0
     t0 = time.perf_counter()
-    pool = None
+    pool = queue = None
     if config.workers > 1:
-        # spawn: one libsumo per process; workers end with this process (even on kill -9)
+        # spawn: one libsumo per process; workers end with this process (even on kill -9) and
+        # report their SUMO steps on a queue that this process reads while it waits
+        ctx = get_context("spawn")
+        queue = ctx.Queue()
         pool = ProcessPoolExecutor(
-            config.workers,
-            mp_context=get_context("spawn"),
-            initializer=die_with_parent,
-            initargs=(os.getpid(),),
+            config.workers, mp_context=ctx, initializer=_init_worker, initargs=(os.getpid(), queue)
         )
     try:
         while True:
@@ -232,15 +264,24 @@ def generate_dataset(
                 )
             plan = plan_quotas(config.scenarios - have, config.max_per_run, next_run)
             next_run = plan[-1][0] + 1
-            todo = [(config, run, quota) for run, quota in plan if f"run{run:03d}" not in done]
-            results = pool.map(_run_unit_star, todo) if pool else map(_run_unit_star, todo)
-            for res in results:
+            todo = [(run, quota) for run, quota in plan if f"run{run:03d}" not in done]
+            bar.total += len(todo) * run_steps(config)
+            bar.refresh()
+            if pool is not None:
+                futures = [pool.submit(run_unit, config, run, quota) for run, quota in todo]
+                results = (_wait(f, queue, show) for f in futures)
+            else:
+                results = (run_unit(config, run, quota, show) for run, quota in todo)
+            for res in results:  # in run order: the shards land in the same order for any --workers
                 if res.scenarios:
                     writer.add_map(res.map, {".net.xml.gz": res.net_xml_gz})
                 writer.write_shard(res.scenarios, res.splits, res.unit)
                 done[res.unit] = len(res.scenarios)
-                bar.update(len(res.scenarios))
+                written += len(res.scenarios)
+                scenarios_line()
                 del res  # do not hold one run's scenarios while the next one runs
+        if queue is not None:  # the reports still in flight
+            _drain(queue, show)
     except InputError:
         if fresh:  # bad input found in a run (e.g. no car trips): leave no dataset folder behind
             shutil.rmtree(out, ignore_errors=True)
@@ -249,6 +290,9 @@ def generate_dataset(
         bar.close()
         if pool is not None:
             pool.shutdown(cancel_futures=True)
+        if queue is not None:
+            queue.close()
+            queue.cancel_join_thread()
     wall = time.perf_counter() - t0
     return writer.finish(
         extra={
@@ -257,6 +301,26 @@ def generate_dataset(
             "generation": {"wall_s": round(wall, 2)},
         }
     )
+
+
+def _wait(future: Future, queue: Any, show: Callable[[int], None]) -> RunResult:
+    """The result of ``future``; meanwhile the workers' step reports on ``queue`` go to ``show``."""
+    while True:
+        try:
+            result = future.result(timeout=0.2)
+        except FuturesTimeout:
+            result = None
+        _drain(queue, show)
+        if result is not None:
+            return result
+
+
+def _drain(queue: Any, show: Callable[[int], None]) -> None:
+    while True:
+        try:
+            show(queue.get(timeout=0.05))
+        except (EmptyQueue, OSError, ValueError):
+            return
 
 
 def _sumo_version() -> str:

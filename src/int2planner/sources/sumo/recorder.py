@@ -10,6 +10,7 @@ from __future__ import annotations
 import gzip
 import re
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from int2planner.sources.sumo import tools
 from int2planner.sources.sumo.network import NetworkInfo
 
 DT = 0.1
+PROGRESS_EVERY = 100  # simulation steps between progress reports of record_run
 VCLASS_TO_TYPE = {
     "passenger": AgentType.CAR,
     "taxi": AgentType.CAR,
@@ -130,8 +132,10 @@ def record_run(
     warmup_s: float,
     record_s: float,
     save_state_steps: set[int] | None = None,
+    on_steps: Callable[[int], None] | None = None,
 ) -> Recording:
-    """Run SUMO for ``warmup_s`` + ``record_s`` seconds; record the last ``record_s`` at 10 Hz."""
+    """Run SUMO for ``warmup_s`` + ``record_s`` seconds; record the last ``record_s`` at 10 Hz.
+    ``on_steps(n)`` is told every :data:`PROGRESS_EVERY` simulation steps how many were done."""
     import libsumo as ls
     from libsumo import constants as tc
 
@@ -145,12 +149,20 @@ def record_run(
         cmd += ["-r", ",".join(routes)]
     ls.start([*cmd, *sumo_options(seed)])
     try:
-        return _record(ls, tc, net, warmup_s, record_s, save_state_steps or set())
+        return _record(ls, tc, net, warmup_s, record_s, save_state_steps or set(), on_steps)
     finally:
         ls.close()
 
 
-def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_steps: set[int]) -> Recording:
+def _record(
+    ls,
+    tc,
+    net: NetworkInfo,
+    warmup_s: float,
+    record_s: float,
+    save_steps: set[int],
+    on_steps: Callable[[int], None] | None = None,
+) -> Recording:
     veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SPEED_LAT, tc.VAR_LANE_ID]
     per_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
     steps = round(record_s / DT)
@@ -208,10 +220,15 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
         buf.ensure(len(ids))
         return row
 
+    def tick(k: int) -> None:
+        if on_steps is not None and k % PROGRESS_EVERY == PROGRESS_EVERY - 1:
+            on_steps(PROGRESS_EVERY)
+
     warm_steps = round(warmup_s / DT)
-    for _ in range(warm_steps):
+    for k in range(warm_steps):
         ls.simulationStep()
         subscribe_new()
+        tick(k)
     begin_s = ls.simulation.getTime()
     saved: dict[int, bytes] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -224,6 +241,7 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
                 saved[k] = compress_state(Path(state_path).read_bytes())
             ls.simulationStep()
             subscribe_new()
+            tick(warm_steps + k)
             for person, results in (
                 (False, ls.vehicle.getAllSubscriptionResults()),
                 (True, ls.person.getAllSubscriptionResults()),
@@ -265,6 +283,8 @@ def _record(ls, tc, net: NetworkInfo, warmup_s: float, record_s: float, save_ste
                 code = np.frombuffer(ls.trafficlight.getRedYellowGreenState(tls).encode(), np.uint8)
                 ok = link_idx < len(code)
                 tl_states[rows[ok], k] = code_table[code[link_idx[ok]]]
+    if on_steps is not None and (warm_steps + steps) % PROGRESS_EVERY:
+        on_steps((warm_steps + steps) % PROGRESS_EVERY)
     a = len(ids)
     states, valid, lane = buf.states[:a], buf.valid[:a], buf.lane[:a]
     _invalidate_jumps(states, valid)
