@@ -136,20 +136,57 @@ def info(path: Path, as_json: bool) -> None:
 @click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
 @click.option("--scenario", "scenario_id", required=True, help="Scenario id (see `info`).")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Image file (.png).")
-@click.option("--radius", type=float, default=70.0, show_default=True, help="View half-width [m].")
-def render(data: Path, scenario_id: str, out: Path, radius: float) -> None:
-    """Draw a bird's-eye view of one scenario."""
+@click.option(
+    "--planner",
+    "planner_name",
+    default=None,
+    help="Also draw this planner's plan at t0 (e.g. int2planner: the paper's Fig. 4, or idm).",
+)
+@click.option("--checkpoint", type=click.Path(path_type=Path), default=None, help="Learned planner weights.")
+@click.option(
+    "--radius", type=float, default=None, help="Fixed view half-width [m] (default: fit the ego and plans)."
+)
+def render(
+    data: Path,
+    scenario_id: str,
+    out: Path,
+    planner_name: str | None,
+    checkpoint: Path | None,
+    radius: float | None,
+) -> None:
+    """Draw a bird's-eye view of one scenario, with a planner's plans when --planner is given."""
     from int2planner.store import Dataset
     from int2planner.viz.render import render_scenario
 
     if out.suffix.lower() != ".png":
         raise InputError(f"--out {out}: only .png is supported")
+    if radius is not None and not radius > 0:
+        raise InputError(f"--radius {radius}: must be a positive number of metres")
+    if checkpoint is not None and planner_name is None:
+        raise InputError("--checkpoint: give --planner too")
     scenario = Dataset(data).get(scenario_id)
+    plan = None
+    if planner_name is not None:
+        from int2planner.planners.registry import make_planner
+        from int2planner.viz.plans import plan_scenario
+
+        planner = make_planner(planner_name, checkpoint)
+        try:
+            plan = plan_scenario(planner, scenario, planner_name)
+        except InputError:
+            raise
+        except Exception as e:
+            if ":" not in planner_name:
+                raise
+            raise InputError(f"--planner {planner_name}: planning failed ({type(e).__name__}: {e})") from None
     try:
-        render_scenario(scenario, out, radius_m=radius)
+        summary = render_scenario(scenario, out, radius_m=radius, plan=plan)
     except OSError as e:
         raise InputError(f"--out {out}: cannot write ({e.strerror or e})") from None
-    click.echo(f"wrote {out}")
+    extra = ""
+    if summary.plan_confidences:
+        extra = " (plans " + ", ".join(f"{c:.2f}" for c in summary.plan_confidences) + ")"
+    click.echo(f"wrote {out}{extra}")
 
 
 @cli.command()
