@@ -491,6 +491,74 @@ def split(
     click.echo(f"wrote {len(s['scenarios'])} scenarios ({len(s['by_type'])} types) to {out}")
 
 
+
+@cli.command()
+@click.argument("results", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Report folder (index.html).")
+@click.option(
+    "--animations",
+    type=int,
+    default=None,
+    help="At most N animated episodes per run, failed first, then the lowest scores "
+    "(default: every failed one and the 3 lowest-scoring).",
+)
+@click.option(
+    "--no-animations", is_flag=True, help="Draw no animations (pictures already in OUT are linked)."
+)
+@click.option(
+    "--data",
+    "dataset",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Dataset whose map the animations draw (default: the map saved with each episode).",
+)
+@click.option("--title", default="int2planner report", show_default=True, help="Page title.")
+def report(
+    results: tuple[Path, ...],
+    out: Path,
+    animations: int | None,
+    no_animations: bool,
+    dataset: Path | None,
+    title: str,
+) -> None:
+    """A static HTML report (OUT/index.html, opens offline) of simulate / evaluate result files."""
+    from int2planner.viz.report import build_report
+
+    if animations is not None and animations < 0:
+        raise InputError(f"--animations {animations}: must be 0 or more")
+    index, warnings = build_report(
+        list(results), out, animations=0 if no_animations else animations, dataset=dataset, title=title
+    )
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+    click.echo(f"wrote {index} ({len(results)} result file{'s' if len(results) != 1 else ''})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: runs the CLI and maps errors to exit codes."""
+    try:
+        cli.main(args=argv, prog_name="int2planner", standalone_mode=False)
+    except InputError as e:
+        click.echo(f"error: {e}", err=True)
+        return 2
+    except click.exceptions.Exit as e:
+        return int(e.exit_code)
+    except click.ClickException as e:
+        e.show()
+        return 2
+    except click.Abort:
+        click.echo("aborted", err=True)
+        return 1
+    except KeyboardInterrupt:
+        click.echo("interrupted: what was written is kept; rerun the same command to resume", err=True)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point: runs the CLI and maps errors to exit codes."""
     try:
