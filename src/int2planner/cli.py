@@ -220,6 +220,14 @@ def render(
     show_default=True,
     help="PlanTF's state dropout: probability of hiding the ego's history and speed in a sample.",
 )
+@click.option(
+    "--state-perturbation",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="PlanTF's state perturbation: probability of moving a sample's ego off its logged pose "
+    "(up to 1 m across and along, 0.15 rad), its target blending back to the log over 3 s.",
+)
 @click.option("--num-workers", type=int, default=1, show_default=True, help="Data loader processes.")
 @click.option("--val-every", type=int, default=500, show_default=True, help="Validate every N steps.")
 @click.option("--val-batches", type=int, default=20, show_default=True, help="Batches per validation.")
@@ -264,6 +272,7 @@ def train(
     warmup_steps: int,
     schedule_steps: int | None,
     ego_dropout: float,
+    state_perturbation: float,
     num_workers: int,
     val_every: int,
     val_batches: int,
@@ -300,6 +309,7 @@ def train(
         warmup_steps=warmup_steps,
         schedule_steps=schedule_steps,
         ego_dropout=ego_dropout,
+        state_perturbation=state_perturbation,
         num_workers=num_workers,
         val_every_n_steps=val_every,
         val_batches=val_batches,

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
+from int2planner.features.augment import StatePerturbation, perturb_ego_state
 from int2planner.features.batch import FeatureBatch, collate
 from int2planner.features.builder import FeatureBuilder, PlannerFeatures, PlannerTargets
 from int2planner.features.config import FeatureConfig
@@ -85,7 +86,10 @@ class ScenarioStream(IterableDataset):
         seed: int = 0,
         batch_size: int = 1,
         position: StreamPosition | None = None,
+        perturbation: StatePerturbation | None = None,
     ):
+        """``perturbation``: PlanTF's state perturbation of the ego, drawn per sample from
+        (seed, pass, shard, index), so a resumed run perturbs the same samples the same way."""
         super().__init__()
         self.root = str(root)
         self.split = split
@@ -95,6 +99,7 @@ class ScenarioStream(IterableDataset):
         self.seed = seed
         self.batch_size = batch_size
         self.position = position or StreamPosition()
+        self.perturbation = perturbation
         ds = Dataset(self.root)
         self.shard_counts = split_counts(ds, split)
 
@@ -169,11 +174,15 @@ class ScenarioStream(IterableDataset):
         reader = _rank_world()[0] * nw + role
         skip = self._skip_samples(role, nw) if self.infinite else 0
         loaded, scenarios = -1, []
-        for _, k, i in self.deal(reader, readers, skip):
+        for e, k, i in self.deal(reader, readers, skip):
             if k != loaded:
                 scenarios = []  # drop the last shard first: one shard in memory at a time
                 scenarios, loaded = list(ds.iter_shard(k, self.split)), k
-            yield builder.build_sample(scenarios[i])
+            sc = scenarios[i]
+            if self.perturbation is not None and self.perturbation.p > 0:
+                rng = np.random.default_rng([self.seed, e, k, i, 31])
+                sc = perturb_ego_state(sc, rng, self.perturbation)
+            yield builder.build_sample(sc)
 
 
 def make_loader(stream: ScenarioStream, batch_size: int, num_workers: int) -> DataLoader:

@@ -31,6 +31,7 @@ class Int2PlannerModule(pl.LightningModule):
         total_steps: int = 1,
         warmup_steps: int = 0,
         ego_dropout: float = 0.0,
+        state_perturbation: float = 0.0,
     ):
         super().__init__()
         if lr_schedule not in LR_SCHEDULES:
@@ -45,6 +46,8 @@ class Int2PlannerModule(pl.LightningModule):
                 "total_steps": int(total_steps),
                 "warmup_steps": int(warmup_steps),
                 "ego_dropout": float(ego_dropout),
+                # applied by the data stream; kept here so that a resume checks it did not change
+                "state_perturbation": float(state_perturbation),
             }
         )
         self.config = Int2PlannerConfig.from_dict(config)

@@ -21,6 +21,7 @@ from typing import Any
 import torch
 
 from int2planner.errors import InputError
+from int2planner.features.augment import StatePerturbation
 from int2planner.features.config import EgoIntention
 from int2planner.features.intentions import IntentionPoints, fit_intention_points
 from int2planner.model.config import Int2PlannerConfig, get_preset
@@ -48,6 +49,7 @@ class TrainConfig:
     lr_schedule: str = "constant"  # or "cosine": warm-up, then cosine decay to 1% at max_steps
     warmup_steps: int = 0
     ego_dropout: float = 0.0  # PlanTF's state dropout: hide the ego's history and speed with this p
+    state_perturbation: float = 0.0  # PlanTF's state perturbation: move the ego off its log with this p
     schedule_steps: int | None = None  # cosine length; None: max_steps (set it to extend a run in stages)
     num_workers: int = 1
     val_every_n_steps: int = 500
@@ -93,6 +95,8 @@ class TrainConfig:
             raise InputError(
                 f"--ego-intention {self.ego_intention}: expected one of {', '.join(valid_intentions)}"
             )
+        if not 0.0 <= self.state_perturbation <= 1.0:
+            raise InputError(f"--state-perturbation {self.state_perturbation}: expected a probability")
         if not 0.0 <= self.ego_dropout < 1.0:
             raise InputError(f"--ego-dropout {self.ego_dropout}: expected a probability in [0, 1)")
         if self.iterations is not None and self.iterations < 1:
@@ -188,8 +192,13 @@ def _checkpoint_step(path: Path, optimizer: dict[str, Any]) -> int:
             f"{path}: unreadable checkpoint ({type(e).__name__}); delete it to resume from the "
             "step*.ckpt beside it, or use a new --out"
         ) from None
-    saved = {"lr_schedule": "constant", "ego_dropout": 0.0, **ckpt.get("hyper_parameters", {})}
-    keys = ["lr", "weight_decay", "lr_schedule", "ego_dropout"]
+    saved = {
+        "lr_schedule": "constant",
+        "ego_dropout": 0.0,
+        "state_perturbation": 0.0,
+        **ckpt.get("hyper_parameters", {}),
+    }
+    keys = ["lr", "weight_decay", "lr_schedule", "ego_dropout", "state_perturbation"]
     if optimizer["lr_schedule"] != "constant":
         keys += ["total_steps", "warmup_steps"]
     flag = {"total_steps": "--max-steps/--schedule-steps"}
@@ -234,6 +243,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         "total_steps": int(cfg.schedule_steps or cfg.max_steps),
         "warmup_steps": int(cfg.warmup_steps),
         "ego_dropout": float(cfg.ego_dropout),
+        "state_perturbation": float(cfg.state_perturbation),
     }
     resume_step = _checkpoint_step(last, optimizer) if last.is_file() else 0
     train_stream = ScenarioStream(
@@ -245,6 +255,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         seed=cfg.seed,
         batch_size=cfg.batch_size,
         position=StreamPosition(consumed_batches=resume_step),
+        perturbation=StatePerturbation(p=cfg.state_perturbation) if cfg.state_perturbation else None,
     )
     train_loader = make_loader(train_stream, cfg.batch_size, cfg.num_workers)
     has_val = cfg.val_batches > 0 and sum(split_counts(ds, cfg.val_split)) > 0
