@@ -428,6 +428,13 @@ def evaluate(
 @click.option("--limit", type=int, default=None, help="Only the first N scenarios.")
 @click.option("--max-steps", type=int, default=150, show_default=True, help="Planner steps per scenario.")
 @click.option("--step-budget-s", type=float, default=1.0, show_default=True, help="Time budget per step [s].")
+@click.option(
+    "--save-episodes",
+    "episodes_dir",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Save each episode (for `animate` and reports) to DIR/<planner>_<mode>/<scenario>.npz.",
+)
 @click.option("--quiet", is_flag=True, help="No per-scenario lines.")
 def simulate(
     data: Path,
@@ -442,6 +449,7 @@ def simulate(
     limit: int | None,
     max_steps: int,
     step_budget_s: float,
+    episodes_dir: Path | None,
     quiet: bool,
 ) -> None:
     """Closed-loop simulation in SUMO, scored with nuPlan's closed-loop metrics (resumable)."""
@@ -465,16 +473,39 @@ def simulate(
         ray_address=ray_address,
         threads=threads,
         scenario_ids=ids,
+        episodes_dir=episodes_dir,
     )
     result = run_simulation(config, out, progress=not quiet)
     click.echo(
         f"{planner_name} ({mode}): score {result['score']:.4f} over {result['scenarios']} scenarios, "
         f"{len(result['failed'])} failed, {result['steps_per_s']} steps/s -> {out}"
     )
+    if episodes_dir is not None:
+        saved = len(result.get("episodes", {}))
+        click.echo(f"saved {saved} episode(s) to {result['settings']['episodes_dir']}")
     if result["scenarios"] and len(result["failed"]) == result["scenarios"]:
         first = result["failed"][0]
         click.echo(f"error: every scenario failed (first: {first}); see {out}", err=True)
         raise SystemExit(1)
+
+
+@cli.command()
+@click.argument("episode", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="Animation file (.gif or .mp4).")
+@click.option(
+    "--data",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Draw the full map from this dataset (default: the map saved with the episode).",
+)
+@click.option("--fps", type=int, default=10, show_default=True, help="Frames per second (10: real time).")
+@click.option("--stride", type=int, default=1, show_default=True, help="Draw every STRIDE-th frame.")
+def animate(episode: Path, out: Path, data: Path | None, fps: int, stride: int) -> None:
+    """Animate an episode saved by `simulate --save-episodes` (a GIF, or an MP4 with ffmpeg)."""
+    from int2planner.viz.animate import animate_episode
+
+    written = animate_episode(episode, out, dataset=data, fps=fps, stride=stride)
+    click.echo(f"wrote {written}")
 
 
 @cli.command()
@@ -499,7 +530,6 @@ def split(
 
     s = write_split(kind, data, out, result_path, per_type, seed, None if from_split == "all" else from_split)
     click.echo(f"wrote {len(s['scenarios'])} scenarios ({len(s['by_type'])} types) to {out}")
-
 
 
 @cli.command()
@@ -542,31 +572,6 @@ def report(
     for w in warnings:
         click.echo(f"warning: {w}", err=True)
     click.echo(f"wrote {index} ({len(results)} result file{'s' if len(results) != 1 else ''})")
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Entry point: runs the CLI and maps errors to exit codes."""
-    try:
-        cli.main(args=argv, prog_name="int2planner", standalone_mode=False)
-    except InputError as e:
-        click.echo(f"error: {e}", err=True)
-        return 2
-    except click.exceptions.Exit as e:
-        return int(e.exit_code)
-    except click.ClickException as e:
-        e.show()
-        return 2
-    except click.Abort:
-        click.echo("aborted", err=True)
-        return 1
-    except KeyboardInterrupt:
-        click.echo("interrupted: what was written is kept; rerun the same command to resume", err=True)
-        return 130
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
 
 
 def main(argv: list[str] | None = None) -> int:

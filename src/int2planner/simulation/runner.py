@@ -28,6 +28,14 @@ Failed scenarios (died, planner or SUMO errors) are listed under ``failed`` with
 count as 0: in ``score``, in each of the eight ``metrics`` means and in ``by_type``, so every
 mean is over all ``scenarios`` and ``metrics`` stays consistent with ``score``. ``scored`` counts
 the scenarios that were not failed.
+
+With ``episodes_dir`` (``--save-episodes DIR``) the worker that scores a scenario also writes its
+episode (:func:`~int2planner.simulation.episode.save_episode`: poses, plans, agents, lights, the
+map around the ego, the first failing frame of each failed metric) to
+``DIR/<planner>_<mode>/<scenario>.npz``, atomically; the JSON then has
+``settings.episodes_dir`` and ``episodes`` (scenario id -> file), paths relative to the JSON's
+folder where they are inside it (:func:`episode_files` resolves them). The entries are the same
+with or without it.
 """
 
 from __future__ import annotations
@@ -52,7 +60,15 @@ from int2planner.errors import InputError
 from int2planner.metrics.closed_loop import MetricName
 from int2planner.planners.base import Planner
 from int2planner.procs import die_with_parent
-from int2planner.simulation.episode import EpisodeConfig, PlannerError, run_episode, score_result
+from int2planner.simulation.episode import (
+    EpisodeConfig,
+    PlannerError,
+    episode_file_name,
+    run_episode,
+    safe_name,
+    save_episode,
+    score_result,
+)
 from int2planner.simulation.world import Mode, SumoError
 
 
@@ -86,6 +102,9 @@ class SimulateConfig:
     ray_address: str | None = None
     scenario_ids: tuple[str, ...] | None = None  # default: every scenario of the dataset
     threads: int = 1
+    # --save-episodes: each scenario's episode is written to episodes_dir/<planner>_<mode>/
+    # (:func:`episodes_folder`); not a setting of the results (not in the resume header)
+    episodes_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if self.workers < 1:
@@ -157,11 +176,16 @@ def _threads_here(threads: int) -> Iterator[None]:
 
 
 def _simulate_ray(
-    threads: int, data: str, scenario_id: str, spec: PlannerSpec, episode: EpisodeConfig
+    threads: int,
+    data: str,
+    scenario_id: str,
+    spec: PlannerSpec,
+    episode: EpisodeConfig,
+    episodes: str | None = None,
 ) -> dict[str, Any]:
     """:func:`simulate_one` in a Ray worker, with the run's thread count."""
     _limit_threads(threads)
-    return simulate_one(data, scenario_id, spec, episode)
+    return simulate_one(data, scenario_id, spec, episode, episodes)
 
 
 def _worker_state(data: str, spec: PlannerSpec) -> tuple[Any, Planner]:
@@ -176,8 +200,13 @@ def _worker_state(data: str, spec: PlannerSpec) -> tuple[Any, Planner]:
     return _STATE["ds"], _STATE["planner"]
 
 
-def simulate_one(data: str, scenario_id: str, spec: PlannerSpec, episode: EpisodeConfig) -> dict[str, Any]:
-    """The result entry of one scenario; failures are returned as ``{"id", "error"}``."""
+def simulate_one(
+    data: str, scenario_id: str, spec: PlannerSpec, episode: EpisodeConfig, episodes: str | None = None
+) -> dict[str, Any]:
+    """The result entry of one scenario; failures are returned as ``{"id", "error"}``. With
+    ``episodes`` (a folder), the scored episode is also saved there
+    (:func:`~int2planner.simulation.episode.save_episode`, file :func:`episode_file_name`); the
+    entry is the same, unless writing the file failed (``episode_error``)."""
     t0 = time.perf_counter()
     types: list[str] = []
     try:
@@ -187,8 +216,13 @@ def simulate_one(data: str, scenario_id: str, spec: PlannerSpec, episode: Episod
         net = ds.map_file(scenario.map.map_id, ".net.xml.gz")
         if not net.exists():
             raise SumoError(f"no SUMO network stored for map {scenario.map.map_id}")
-        result = run_episode(scenario, net, planner, episode)
+        result = run_episode(scenario, net, planner, episode, record_plans=episodes is not None)
         entry = {"id": scenario_id, "types": types, **score_result(result)}
+        if episodes is not None:
+            path = Path(episodes) / episode_file_name(scenario_id)
+            error = _save(path, scenario, result, entry, data, spec, episode)
+            if error is not None:
+                entry["episode_error"] = error
     except PlannerError as e:
         return {"id": scenario_id, "types": types, "error": f"planner: {e}"}
     except SumoError as e:
@@ -198,6 +232,54 @@ def simulate_one(data: str, scenario_id: str, spec: PlannerSpec, episode: Episod
         return {"id": scenario_id, "types": types, "error": f"internal: {type(e).__name__}: {e} ({tb})"}
     entry["wall_s"] = round(time.perf_counter() - t0, 4)
     return entry
+
+
+def _save(
+    path: Path,
+    scenario: Any,
+    result: Any,
+    entry: dict[str, Any],
+    data: str,
+    spec: PlannerSpec,
+    episode: EpisodeConfig,
+) -> str | None:
+    """Save the episode; a write that fails (disk full...) is returned, not raised: the scenario
+    stays scored."""
+    meta = {"dataset": data, "planner": spec.name, "checkpoint": spec.checkpoint, "mode": str(episode.mode)}
+    try:
+        save_episode(path, scenario, result, entry, **meta)
+    except OSError as e:
+        return f"{path}: {e.strerror or e}"
+    return None
+
+
+def episodes_folder(root: Path, planner: str, mode: str | Mode) -> Path:
+    """Where ``simulate --save-episodes ROOT`` writes the episodes of a run:
+    ``ROOT/<planner>_<mode>`` (the planner's name made file-safe)."""
+    return Path(root) / f"{safe_name(planner)}_{mode}"
+
+
+def _relative(path: Path, base: Path) -> str:
+    """``path`` relative to ``base`` where it is inside it, else absolute."""
+    path, base = path.resolve(), base.resolve()
+    try:
+        return str(path.relative_to(base))
+    except ValueError:
+        return str(path)
+
+
+def episode_files(result: dict[str, Any], result_path: Path) -> dict[str, Path]:
+    """Scenario id -> saved episode file of a ``simulate`` result JSON (``result``, read from
+    ``result_path``): its ``episodes`` field, paths relative to the JSON's folder resolved; {}
+    for a run without ``--save-episodes``. Only files that exist are listed."""
+    base = Path(result_path).parent
+    out = {}
+    for sid, rel in (result.get("episodes") or {}).items():
+        p = Path(rel)
+        p = p if p.is_absolute() else base / p
+        if p.is_file():
+            out[str(sid)] = p
+    return out
 
 
 # -- sidecar --------------------------------------------------------------------------------------
@@ -407,6 +489,16 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
     todo = [i for i in ids if i not in done]
     t0 = time.perf_counter()
     data = str(Path(config.data).resolve())
+    episodes: str | None = None
+    if config.episodes_dir is not None:
+        folder = episodes_folder(config.episodes_dir, config.planner.name, config.episode.mode)
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise InputError(
+                f"--save-episodes {config.episodes_dir}: cannot write ({e.strerror or e})"
+            ) from None
+        episodes = str(folder.resolve())
 
     new_steps = [0]
 
@@ -419,33 +511,53 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
             print(f"[{len(done)}/{len(ids)}] {entry['id']}: {status}", flush=True)
 
     if config.ray_address is not None:
-        _run_ray(config, data, todo, record)
+        _run_ray(config, data, todo, record, episodes)
     elif config.workers == 1:
         with _threads_here(config.threads), _crash_reports(side):
             for sid in todo:
                 _append_line(side, {"started": sid})
                 try:
-                    entry = simulate_one(data, sid, config.planner, config.episode)
+                    entry = simulate_one(data, sid, config.planner, config.episode, episodes)
                 except BaseException:
                     _append_line(side, {"aborted": sid})
                     raise
                 record(entry)
     else:
-        _run_pool(config, data, todo, record)
+        _run_pool(config, data, todo, record, episodes)
     wall = time.perf_counter() - t0
     entries = [done[i] for i in ids]
     types_of = ds.scenario_types() if any("error" in e for e in entries) else None
     result = _aggregate(config, entries, wall, new_steps[0], types_of)
+    if episodes is not None:
+        _add_episodes(result, Path(episodes), out)
     _atomic_write_json(out, result)
     side.unlink(missing_ok=True)
     return result
+
+
+def _add_episodes(result: dict[str, Any], folder: Path, out: Path) -> None:
+    """``settings.episodes_dir`` and ``episodes`` (scenario id -> file) of the result JSON, paths
+    relative to its folder where inside it: the scored scenarios whose episode file is there (a
+    resumed run's earlier scenarios too, where that run saved them)."""
+    result["settings"]["episodes_dir"] = _relative(folder, out.parent)
+    files = {}
+    for e in result["per_scenario"]:
+        p = folder / episode_file_name(e["id"])
+        if p.is_file():
+            files[e["id"]] = _relative(p, out.parent)
+    result["episodes"] = files
 
 
 Record = Callable[[dict[str, Any]], None]
 
 
 def _pool_round(
-    config: SimulateConfig, data: str, queue: list[str], workers: int, record: Record
+    config: SimulateConfig,
+    data: str,
+    queue: list[str],
+    workers: int,
+    record: Record,
+    episodes: str | None = None,
 ) -> list[str]:
     """Run scenarios taken from the front of ``queue`` on a fresh pool of ``workers`` processes,
     at most ``workers`` in flight (so that every submitted scenario is running), until the queue
@@ -462,7 +574,7 @@ def _pool_round(
         while queue or running:
             while queue and len(running) < workers:
                 try:
-                    fut = pool.submit(simulate_one, data, queue[0], config.planner, config.episode)
+                    fut = pool.submit(simulate_one, data, queue[0], config.planner, config.episode, episodes)
                 except BrokenProcessPool:
                     if not running:  # nothing in flight to blame: the pool cannot start workers
                         raise
@@ -486,19 +598,23 @@ def _pool_round(
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _run_pool(config: SimulateConfig, data: str, todo: list[str], record: Record) -> None:
+def _run_pool(
+    config: SimulateConfig, data: str, todo: list[str], record: Record, episodes: str | None = None
+) -> None:
     """The process-pool backend: ``config.workers`` processes; a scenario whose worker dies is
     found by running the scenarios in flight at that moment again, one at a time (module
     docstring), and recorded as failed with :data:`DIED`."""
     queue = list(todo)
     while queue:
-        suspects = _pool_round(config, data, queue, config.workers, record)
+        suspects = _pool_round(config, data, queue, config.workers, record, episodes)
         for sid in suspects:
-            if _pool_round(config, data, [sid], 1, record):
+            if _pool_round(config, data, [sid], 1, record, episodes):
                 record({"id": sid, "error": DIED})
 
 
-def _run_ray(config: SimulateConfig, data: str, todo: list[str], record: Record) -> None:
+def _run_ray(
+    config: SimulateConfig, data: str, todo: list[str], record: Record, episodes: str | None = None
+) -> None:
     try:
         import ray
     except ImportError:
@@ -511,7 +627,9 @@ def _run_ray(config: SimulateConfig, data: str, todo: list[str], record: Record)
         started = True
     try:
         remote = ray.remote(num_cpus=config.threads, max_retries=0)(_simulate_ray)
-        pending = [remote.remote(config.threads, data, sid, config.planner, config.episode) for sid in todo]
+        pending = [
+            remote.remote(config.threads, data, sid, config.planner, config.episode, episodes) for sid in todo
+        ]
         ids = dict(zip(pending, todo))
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
@@ -531,4 +649,12 @@ def mode_of(text: str) -> Mode:
         raise InputError(f"--mode {text}: expected nonreactive or reactive") from None
 
 
-__all__ = ["PlannerSpec", "SimulateConfig", "asdict", "run_simulation", "simulate_one"]
+__all__ = [
+    "PlannerSpec",
+    "SimulateConfig",
+    "asdict",
+    "episode_files",
+    "episodes_folder",
+    "run_simulation",
+    "simulate_one",
+]
