@@ -160,6 +160,41 @@ def test_failing_planner_is_recorded(cl_ds, tmp_path, planner, reason):
     assert f["error"].startswith("planner:") and reason in f["error"], f
 
 
+def test_progress_bar_counts_scenarios_with_the_running_score(cl_ds, tmp_path, capsys):
+    config = SimulateConfig(
+        data=cl_ds,
+        planner=PlannerSpec("test_simulation:RaisingPlanner", None),
+        episode=EpisodeConfig(max_steps=5),
+        scenario_ids=tuple(_ids(cl_ds)[:2]),
+    )
+    run_simulation(config, tmp_path / "bar.json", progress=True)
+    err = capsys.readouterr().err
+    assert "2/2" in err and "score 0.000, 2 failed" in err  # failed scenarios count 0
+    assert err.count(": failed: planner:") == 2 and "RuntimeError: boom" in err
+    # --quiet: nothing at all before the one result line
+    assert (
+        main(
+            [
+                "simulate",
+                "--data",
+                str(cl_ds),
+                "--planner",
+                "log_replay",
+                "--limit",
+                "1",
+                "--max-steps",
+                "5",
+                "--out",
+                str(tmp_path / "q.json"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr()
+    assert out.err == "" and out.out.count("\n") == 1 and "score" in out.out
+
+
 @pytest.mark.parametrize("mode", ["nonreactive", "reactive"])
 def test_an_ego_steered_off_the_lanes_leaves_sumo(cl_ds, tmp_path, mode):
     # a subprocess, so that a libsumo segfault fails this test rather than killing pytest

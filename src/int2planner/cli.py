@@ -435,7 +435,7 @@ def evaluate(
     default=None,
     help="Save each episode (for `animate` and reports) to DIR/<planner>_<mode>/<scenario>.npz.",
 )
-@click.option("--quiet", is_flag=True, help="No per-scenario lines.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate(
     data: Path,
     planner_name: str,

@@ -466,6 +466,50 @@ def check_simulable(ds: Any, ids: list[str]) -> None:
         raise InputError(f"--data {ds.root}: no SUMO network stored for map {first.map.map_id}")
 
 
+class _ProgressBar:
+    """Scenarios done (with ETA) and the running closed-loop score (failed scenarios count 0, as
+    in the result); a failed scenario's error is printed above the bar."""
+
+    def __init__(self, ids: list[str], done: dict[str, dict[str, Any]], name: str, enabled: bool):
+        from tqdm import tqdm
+
+        self.wanted = set(ids)
+        self.scores = [_entry_score(e) for i, e in done.items() if i in self.wanted]
+        self.failed = sum(1 for i, e in done.items() if i in self.wanted and "error" in e)
+        self.bar = tqdm(
+            total=len(ids),
+            initial=len(self.scores),
+            unit="scn",
+            desc=name,
+            disable=not enabled,
+            dynamic_ncols=True,
+        )
+        self._postfix()
+
+    def _postfix(self) -> None:
+        if self.scores:
+            mean = sum(self.scores) / len(self.scores)
+            self.bar.set_postfix_str(f"score {mean:.3f}, {self.failed} failed", refresh=False)
+
+    def add(self, entry: dict[str, Any]) -> None:
+        if entry["id"] not in self.wanted:
+            return
+        self.scores.append(_entry_score(entry))
+        if "error" in entry:
+            self.failed += 1
+            if not self.bar.disable:
+                self.bar.write(f"{entry['id']}: failed: {entry['error']}", file=sys.stderr)
+        self._postfix()
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _entry_score(entry: dict[str, Any]) -> float:
+    return 0.0 if "error" in entry else float(entry.get("score", 0.0))
+
+
 def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) -> dict[str, Any]:
     """Simulate every scenario (resuming from ``out``'s sidecar), write and return the JSON."""
     from int2planner.store import Dataset
@@ -501,14 +545,13 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
         episodes = str(folder.resolve())
 
     new_steps = [0]
+    bar = _ProgressBar(ids, done, config.planner.name, enabled=progress)
 
     def record(entry: dict[str, Any]) -> None:
         _append_line(side, entry)
         new_steps[0] += int(entry.get("steps", 0)) if "error" not in entry else 0
         done[entry["id"]] = entry
-        if progress:
-            status = f"error: {entry['error']}" if "error" in entry else f"score {entry['score']:.3f}"
-            print(f"[{len(done)}/{len(ids)}] {entry['id']}: {status}", flush=True)
+        bar.add(entry)
 
     if config.ray_address is not None:
         _run_ray(config, data, todo, record, episodes)
@@ -524,6 +567,7 @@ def run_simulation(config: SimulateConfig, out: Path, progress: bool = False) ->
                 record(entry)
     else:
         _run_pool(config, data, todo, record, episodes)
+    bar.close()
     wall = time.perf_counter() - t0
     entries = [done[i] for i in ids]
     types_of = ds.scenario_types() if any("error" in e for e in entries) else None
