@@ -132,3 +132,30 @@ fi
 python scripts/network_table.py "$RUNS/cl17" cl_grid_s9
 python scripts/jitter_comfort.py --data "$RUNS/data/cl_grid_s9" --limit 6
 python scripts/inject_metric_errors.py
+
+# 9. 2026-12-17: what the bundled checkpoint's failed grid scenarios fail on (docs/closed_loop.md,
+#    section 5), then three fine-tunes of it (section 6), closed loop on the same 60 scenarios
+python scripts/closed_loop_failures.py starts "$RUNS/data/grid_s7_eval" > "$RUNS/cl17/starts_bundled.txt"
+python scripts/closed_loop_failures.py stuck "$RUNS/data/cl_grid_s9" grid-s9-r000_car_114_00460 \
+  grid-s9-r000_car_115_00380 > "$RUNS/cl17/stuck_bundled.txt"
+python scripts/closed_loop_failures.py offroad "$RUNS/data/cl_grid_s9" grid-s9-r000_car_96_00480 \
+  grid-s9-r000_car_66_00080 grid-s9-r000_car_85_00600 grid-s9-r000_truck_8_00240 grid-s9-r000_car_52_00360 \
+  grid-s9-r000_car_21_00880 grid-s9-r000_car_101_00120 grid-s9-r000_truck_1_00480 grid-s9-r000_car_103_00520 \
+  grid-s9-r000_truck_10_00660 > "$RUNS/cl17/offroad_bundled.txt"
+ft() {  # ft NAME DATA FLAGS...: 1,500 steps from the bundled checkpoint
+  local name=$1 data=$2; shift 2
+  int2planner train --data "$RUNS/data/$data" --out "$RUNS/$name" --init-from bundled --max-steps 1500 \
+    --batch-size 32 --lr 1e-4 --lr-schedule cosine --warmup-steps 50 --num-workers 1 --val-every 500 \
+    --val-batches 10 --checkpoint-every 250 --quiet "$@"
+}
+ft ft_dropout mixed_18k --ego-dropout 0.5
+ft ft_perturb mixed_18k --state-perturbation 0.5
+ft ft_perturb_grid grid_s103_5k --state-perturbation 0.5
+mkdir -p "$RUNS/ft_dropout_standstill" "$RUNS/cl17ft"
+for f in model.safetensors config.json intentions.npz; do ln -sf "../ft_dropout/$f" "$RUNS/ft_dropout_standstill/$f"; done
+echo '{"ego_state": "standstill"}' > "$RUNS/ft_dropout_standstill/planner.json"
+for ck in ft_dropout ft_dropout_standstill ft_perturb ft_perturb_grid; do
+  out="$RUNS/cl17ft/grid_s9_${ck}_nr.json"
+  [ -f "$out" ] || int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner \
+    --checkpoint "$RUNS/$ck" --mode nonreactive --workers 1 --quiet --out "$out"
+done
