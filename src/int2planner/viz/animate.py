@@ -194,8 +194,9 @@ class _Frames:
             Line2D([], [], color=PLAN_COLOR, lw=2.4, marker="o", ms=3.5, label="plan (dots: 1 s)"),
             Line2D([], [], color=EXPERT_COLOR, lw=1.0, ls=(0, (1, 2)), label="logged ego"),
             Line2D([], [], color=ROUTE_COLOR, lw=6, alpha=0.25, label="route"),
-            Line2D([], [], color=FAIL_COLOR, marker="X", ls="none", ms=8, label="failed here"),
         ]
+        if self.events:  # only where a metric failed at a frame
+            handles.append(Line2D([], [], color=FAIL_COLOR, marker="X", ls="none", ms=8, label="failed here"))
         ax.legend(handles=handles, loc="lower right", fontsize=7, framealpha=0.85, borderaxespad=0.4)
 
     def _banner(self, k: int) -> _Overlay:
