@@ -21,12 +21,8 @@ from int2planner.geometry import box_corners, boxes_overlap
 from int2planner.metrics.closed_loop import score_episode
 from int2planner.planners.base import Planner, Trajectory
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind
-from int2planner.simulation.episode import (
-    EpisodeConfig,
-    episode_file_name,
-    failure_events,
-    load_episode,
-)
+from int2planner.simulation.episode import EpisodeConfig
+from int2planner.simulation.recording import episode_file_name, failure_events, load_episode
 from int2planner.simulation.runner import PlannerSpec, SimulateConfig, episode_files, run_simulation
 from int2planner.viz.animate import FAIL_COLOR, animate_episode
 from test_metrics_closed_loop import F, drive, episode
@@ -105,7 +101,8 @@ def _head_on(tmp_path: Path) -> tuple[Path, int]:
     from int2planner.metrics.closed_loop import EpisodeLog
     from int2planner.scenario.containers import AgentTracks, TrafficLights
     from int2planner.scenario.types import TrafficLightState
-    from int2planner.simulation.episode import EpisodeResult, save_episode, score_result
+    from int2planner.simulation.episode import EpisodeResult, score_result
+    from int2planner.simulation.recording import save_episode
     from scenes import scenario, straight, track
 
     t = np.arange(101) * 0.1

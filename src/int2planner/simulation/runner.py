@@ -30,7 +30,7 @@ mean is over all ``scenarios`` and ``metrics`` stays consistent with ``score``. 
 the scenarios that were not failed.
 
 With ``episodes_dir`` (``--save-episodes DIR``) the worker that scores a scenario also writes its
-episode (:func:`~int2planner.simulation.episode.save_episode`: poses, plans, agents, lights, the
+episode (:func:`~int2planner.simulation.recording.save_episode`: poses, plans, agents, lights, the
 map around the ego, the first failing frame of each failed metric) to
 ``DIR/<planner>_<mode>/<scenario>.npz``, atomically; the JSON then has
 ``settings.episodes_dir`` and ``episodes`` (scenario id -> file), paths relative to the JSON's
@@ -60,15 +60,8 @@ from int2planner.errors import InputError
 from int2planner.metrics.closed_loop import MetricName
 from int2planner.planners.base import Planner
 from int2planner.procs import die_with_parent
-from int2planner.simulation.episode import (
-    EpisodeConfig,
-    PlannerError,
-    episode_file_name,
-    run_episode,
-    safe_name,
-    save_episode,
-    score_result,
-)
+from int2planner.simulation.episode import EpisodeConfig, PlannerError, run_episode, score_result
+from int2planner.simulation.recording import episode_file_name, safe_name, save_episode
 from int2planner.simulation.world import Mode, SumoError
 
 
@@ -205,7 +198,7 @@ def simulate_one(
 ) -> dict[str, Any]:
     """The result entry of one scenario; failures are returned as ``{"id", "error"}``. With
     ``episodes`` (a folder), the scored episode is also saved there
-    (:func:`~int2planner.simulation.episode.save_episode`, file :func:`episode_file_name`); the
+    (:func:`~int2planner.simulation.recording.save_episode`, file :func:`episode_file_name`); the
     entry is the same, unless writing the file failed (``episode_error``)."""
     t0 = time.perf_counter()
     types: list[str] = []

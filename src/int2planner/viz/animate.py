@@ -22,7 +22,7 @@ from PIL import Image
 from int2planner.errors import InputError
 from int2planner.geometry import box_corners
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind, TrafficLightState
-from int2planner.simulation.episode import SavedEpisode, load_episode, map_layers
+from int2planner.simulation.recording import SavedEpisode, load_episode, map_layers
 from int2planner.store.dataset import atomic_write
 from int2planner.viz.render import EGO_COLOR, LIGHT_COLORS, TYPE_COLORS
 
