@@ -30,15 +30,8 @@ from int2planner.features.intentions import (
     agent_intentions_in_ego_frame,
     route_intention_points,
 )
-from int2planner.geometry import (
-    arc_length,
-    interp_polyline,
-    project_to_polyline,
-    rotate_to_frame,
-    tangent_at,
-    to_frame,
-    wrap_angle,
-)
+from int2planner.features.mapcache import IdentityCache, MapIndex, RouteSet, cut_points
+from int2planner.geometry import interp_polyline, rotate_to_frame, to_frame, wrap_angle
 from int2planner.planners.base import (
     DT_S,
     PlannerInitialization,
@@ -46,8 +39,7 @@ from int2planner.planners.base import (
     planner_initialization_from_scenario,
     planner_input_from_scenario,
 )
-from int2planner.scenario.containers import MapData, Scenario
-from int2planner.scenario.lanegraph import route_polyline
+from int2planner.scenario.containers import MapData, Route, Scenario
 from int2planner.scenario.types import AgentState, LaneKind
 
 EGO_ROW = 0  # the ego's row in every agent axis of the features (and of the model's tokens)
@@ -96,73 +88,20 @@ class PlannerTargets:
     future_valid: np.ndarray
 
 
-@dataclass(frozen=True)
-class _MapSegments:
-    """Every lane of a map cut into pieces of ``polyline_length_m`` resampled to ``Np`` points
-    (global frame): ``xy``/``direction`` (S, Np, 2), ``left_width``/``right_width`` (S, Np),
-    ``lane`` (S,) int64."""
-
-    xy: np.ndarray
-    direction: np.ndarray
-    left_width: np.ndarray
-    right_width: np.ndarray
-    lane: np.ndarray
-
-
-def _cut_points(length: float, piece_m: float, num_points: int) -> np.ndarray:
-    """(n, Np) arc lengths of ``n`` pieces of at most ``piece_m`` covering [0, length]."""
-    n = max(1, int(np.ceil(length / piece_m - 1e-6)))
-    starts = np.arange(n) * piece_m
-    ends = np.minimum(starts + piece_m, length)
-    return starts[:, None] + (ends - starts)[:, None] * np.linspace(0.0, 1.0, num_points)[None]
-
-
-def _segment_map(m: MapData, piece_m: float, num_points: int) -> _MapSegments:
-    xy, direction, lw, rw, lane = [], [], [], [], []
-    for i in range(m.num_lanes):
-        pts = m.centerline[i]
-        s = arc_length(pts)
-        keep = np.ones(len(s), bool)
-        keep[1:] = np.diff(s) > 1e-6
-        pts, s = pts[keep], s[keep]
-        left = np.linalg.norm(m.left_boundary[i][keep] - pts, axis=1)
-        right = np.linalg.norm(m.right_boundary[i][keep] - pts, axis=1)
-        if len(pts) < 2:  # a degenerate lane: one point, no direction
-            pts, s = np.stack([pts[0], pts[0]]), np.array([0.0, 1e-6])
-            left, right = np.repeat(left[:1], 2), np.repeat(right[:1], 2)
-        at = _cut_points(float(s[-1]), piece_m, num_points)
-        xy.append(interp_polyline(pts, s, at))
-        direction.append(tangent_at(pts, s, at))
-        lw.append(np.interp(at, s, left))
-        rw.append(np.interp(at, s, right))
-        lane.append(np.full(len(at), i, np.int64))
-    return _MapSegments(
-        xy=np.concatenate(xy),
-        direction=np.concatenate(direction),
-        left_width=np.concatenate(lw),
-        right_width=np.concatenate(rw),
-        lane=np.concatenate(lane),
-    )
-
-
-def _joined_route(m: MapData, lanes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The centrelines of ``lanes`` joined (lane changes cross over halfway, see
-    :func:`int2planner.scenario.lanegraph.route_polyline`): points (P, 2), arc lengths (P,), lane of
-    each point's incoming segment (P,)."""
-    pts_all, owner = route_polyline(m, lanes, return_owner=True)
-    if len(pts_all) < 2:
-        pts_all = np.concatenate([pts_all, pts_all + 1e-3])
-        owner = np.concatenate([owner, owner])
-    return pts_all, arc_length(pts_all), owner
-
-
 class FeatureBuilder:
     """Builds :class:`PlannerFeatures` from (PlannerInitialization, PlannerInput).
 
     ``intentions`` are the cluster intention points (required for the agents' queries and for the
     ego under ``ego_intention = cluster``); without them, :meth:`IntentionPoints.default` is used.
-    Map segmentation is cached per map object (a closed-loop run reuses it every step).
+    What depends only on the map or the route is computed once and cached on the identity of the
+    map and route objects (:mod:`int2planner.features.mapcache`): the map's pieces and a KD-tree
+    of them, each route's joined polyline. A closed-loop run reuses them every step; a new
+    initialisation (another map or route object) gets its own entry. Map and route containers are
+    frozen: arrays changed in place inside one would not be seen.
     """
+
+    MAP_CACHE_SIZE = 8
+    ROUTE_CACHE_SIZE = 16
 
     def __init__(self, config: FeatureConfig, intentions: IntentionPoints | None = None):
         self.config = config
@@ -182,7 +121,8 @@ class FeatureBuilder:
                 f"the config wants {config.num_ego_intentions}"
             )
         self.intentions = intentions
-        self._map_cache: dict[int, tuple[MapData, _MapSegments]] = {}
+        self._map_cache: IdentityCache[MapIndex] = IdentityCache(self.MAP_CACHE_SIZE)
+        self._route_cache: IdentityCache[RouteSet] = IdentityCache(self.ROUTE_CACHE_SIZE)
 
     # -- entry points ---------------------------------------------------------------------------
 
@@ -305,22 +245,27 @@ class FeatureBuilder:
         index[:n] = rows
         return out, mask, valid, types, pose, index
 
-    def _segments(self, m: MapData) -> _MapSegments:
-        hit = self._map_cache.get(id(m))
-        if hit is not None and hit[0] is m:
-            return hit[1]
-        seg = _segment_map(m, self.config.polyline_length_m, self.config.polyline_points)
-        if len(self._map_cache) >= 8:
-            self._map_cache.pop(next(iter(self._map_cache)))
-        self._map_cache[id(m)] = (m, seg)  # holding ``m`` keeps its id from being reused
-        return seg
+    def _map_index(self, m: MapData) -> MapIndex:
+        cfg = self.config
+        return self._map_cache.get(
+            (m,), lambda: MapIndex.build(m, cfg.polyline_length_m, cfg.polyline_points)
+        )
+
+    def _route_set(self, m: MapData, route: Route) -> RouteSet:
+        """The joined polylines of the route's non-empty lane sequences, primary first."""
+
+        def make() -> RouteSet:
+            seqs = [route.primary] + [route.secondary[i] for i in range(len(route.secondary))]
+            return RouteSet.build(m, seqs)
+
+        return self._route_cache.get((m, route), make)
 
     def _map(self, m: MapData, origin: np.ndarray, lights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.config
-        seg = self._segments(m)
-        d = np.linalg.norm(seg.xy - origin[:2], axis=-1).min(axis=1)
-        sel = np.flatnonzero(d <= cfg.map_range_m)
-        sel = sel[np.argsort(d[sel], kind="stable")][: cfg.max_map_polylines]
+        index = self._map_index(m)
+        seg = index.segments
+        sel, d = index.within(origin[:2], cfg.map_range_m)  # ascending: ties keep the lane order
+        sel = sel[np.argsort(d, kind="stable")][: cfg.max_map_polylines]
         n = len(sel)
         out = np.zeros((cfg.max_map_polylines, cfg.polyline_points, len(MapFeature)))
         mask = np.zeros((cfg.max_map_polylines, cfg.polyline_points), bool)
@@ -349,10 +294,6 @@ class FeatureBuilder:
     ) -> tuple[np.ndarray, np.ndarray, list[RoutePath]]:
         cfg = self.config
         m = init.map
-        routes = [np.asarray(init.route.primary)] + [
-            np.asarray(init.route.secondary[i]) for i in range(len(init.route.secondary))
-        ]
-        routes = [r for r in routes if len(r)]
         paths: list[RoutePath] = []
         tl_cols = np.array(
             [RouteFeature.NO_TRAFFIC_LIGHT] + [ROUTE_TL_COLUMN[s] for s in sorted(ROUTE_TL_COLUMN)]
@@ -360,20 +301,23 @@ class FeatureBuilder:
         out = np.zeros((cfg.max_route_polylines, cfg.polyline_points, len(RouteFeature)))
         mask = np.zeros((cfg.max_route_polylines, cfg.polyline_points), bool)
         k = 0
-        for r_i, lanes in enumerate(routes):
-            pts, s, owner = _joined_route(m, lanes)
-            s0, _ = project_to_polyline(pts, s, origin[:2])
-            paths.append(RoutePath(points=to_frame(pts, origin), s=s, s0=s0))
+        routes = self._route_set(m, init.route)
+        s0_all = routes.project(origin[:2])
+        local = routes.points_in(origin)
+        for r_i, geo in enumerate(routes.routes):
+            pts, s, owner = geo.points, geo.s, geo.owner
+            s0 = float(s0_all[r_i])
+            paths.append(RoutePath(points=local[r_i], s=s, s0=s0))
             if k >= cfg.max_route_polylines:
                 continue
             lo, hi = max(0.0, s0 - cfg.route_back_m), min(float(s[-1]), s0 + cfg.route_ahead_m)
             if hi <= lo:
                 continue
-            at = lo + _cut_points(hi - lo, cfg.polyline_length_m, cfg.polyline_points)
+            at = lo + cut_points(hi - lo, cfg.polyline_length_m, cfg.polyline_points)
             at = at[: cfg.max_route_polylines - k]
             n = len(at)
             xy = to_frame(interp_polyline(pts, s, at), origin)
-            dr = rotate_to_frame(tangent_at(pts, s, at), origin[2])
+            dr = rotate_to_frame(geo.tangent_at(at), origin[2])
             lane = owner[np.clip(np.searchsorted(s, at, side="right"), 0, len(s) - 1)]
             blk = out[k : k + n]
             blk[..., RouteFeature.X] = xy[..., 0]
@@ -387,8 +331,7 @@ class FeatureBuilder:
             blk[..., RouteFeature.SPEED_LIMIT] = np.where(known, limit, 0.0)
             blk[..., RouteFeature.HAS_SPEED_LIMIT] = known
             blk[..., RouteFeature.IS_CONNECTOR] = m.kind[lane] == LaneKind.CONNECTOR
-            ii, jj = np.meshgrid(np.arange(n), np.arange(cfg.polyline_points), indexing="ij")
-            blk[ii, jj, tl_cols[lights[lane] + 1]] = 1.0
+            blk[np.arange(n)[:, None], np.arange(cfg.polyline_points)[None], tl_cols[lights[lane] + 1]] = 1.0
             mask[k : k + n] = True
             k += n
         return out, mask, paths

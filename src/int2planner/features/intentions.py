@@ -47,25 +47,40 @@ def route_intention_points(
     """
     out = np.zeros((max_points, 2))
     valid = np.zeros(max_points, dtype=bool)
-    n = 0
-    min_sep2 = (0.5 * spacing_m) ** 2
+    cands = []
     for path in paths:
-        if n >= max_points:
-            break
         end = min(path.s0 + range_m, float(path.s[-1]))
         if end < path.s0:
             continue
         at = path.s0 + spacing_m * np.arange(int(np.floor((end - path.s0) / spacing_m + 1e-9)) + 1)
-        pts = interp_polyline(path.points, path.s, at)
-        for p in pts:
-            if n >= max_points:
-                break
-            if n and np.min(np.sum((out[:n] - p) ** 2, axis=1)) < min_sep2:
-                continue
-            out[n] = p
-            valid[n] = True
-            n += 1
+        cands.append(interp_polyline(path.points, path.s, at))
+    if not cands:
+        return out, valid
+    pts = np.concatenate(cands)
+    taken = _greedy_separated(pts, (0.5 * spacing_m) ** 2)[:max_points]
+    out[: len(taken)] = pts[taken]
+    valid[: len(taken)] = True
     return out, valid
+
+
+def _greedy_separated(pts: np.ndarray, min_sep2: float) -> np.ndarray:
+    """Indices of the points (N, 2) kept by taking them in order and dropping each one closer than
+    ``sqrt(min_sep2)`` to one already taken (squared distances compared, as a loop would).
+
+    Vectorised: a point close to no earlier point is taken; one close to an earlier point that is
+    taken for sure is dropped; only the rest (close only to points that were themselves in doubt)
+    is decided in order.
+    """
+    dx = pts[:, None, 0] - pts[None, :, 0]
+    dy = pts[:, None, 1] - pts[None, :, 1]
+    d2 = dx * dx + dy * dy  # = np.sum((p - q) ** 2) of the two coordinates, bit for bit
+    close = np.tril(d2 < min_sep2, k=-1)  # close[i, j]: j < i and too close
+    doubt = close.any(axis=1)
+    taken = ~doubt
+    dropped = doubt & (close & taken[None, :]).any(axis=1)
+    for i in np.flatnonzero(doubt & ~dropped):
+        taken[i] = not (close[i, :i] & taken[:i]).any()
+    return np.flatnonzero(taken)
 
 
 @dataclass(frozen=True)
