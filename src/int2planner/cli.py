@@ -232,13 +232,19 @@ def render(
 @click.option("--val-every", type=int, default=500, show_default=True, help="Validate every N steps.")
 @click.option("--val-batches", type=int, default=20, show_default=True, help="Batches per validation.")
 @click.option("--checkpoint-every", type=int, default=200, show_default=True, help="Checkpoint interval.")
-@click.option("--accelerator", default="cpu", show_default=True, help="cpu, gpu or auto (Lightning).")
+@click.option(
+    "--accelerator",
+    default="auto",
+    show_default=True,
+    help="cpu, gpu or auto (Lightning's: a GPU when there is one, else the CPU).",
+)
 @click.option(
     "--precision",
-    type=click.Choice(["32-true", "bf16-mixed"]),
-    default="32-true",
+    type=click.Choice(["auto", "32-true", "bf16-mixed"]),
+    default="auto",
     show_default=True,
-    help="bf16-mixed: bf16 linear layers (fast on AMX CPUs and GPUs).",
+    help="bf16-mixed: bf16 linear layers; auto: bf16-mixed where the hardware runs bf16 natively "
+    "(a CUDA GPU with bf16, a CPU with AMX or AVX512_BF16), else 32-true.",
 )
 @click.option("--intentions", type=click.Path(path_type=Path), default=None, help="Intention points file.")
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -292,9 +298,12 @@ def train(
     from int2planner.planners.int2planner import DEFAULT_CHECKPOINT
     from int2planner.training import TrainConfig
     from int2planner.training import train as run_training
+    from int2planner.training.train import resolve_precision
 
     if init_from is not None and str(init_from) == "bundled":
         init_from = DEFAULT_CHECKPOINT
+    precision, why = resolve_precision(precision, accelerator)
+    click.echo(f"precision: {precision} ({why})")
 
     config = TrainConfig(
         data=data,
@@ -343,6 +352,50 @@ def fit_intentions_cmd(data: Path, out: Path, preset: str, max_scenarios: int) -
     click.echo(f"wrote {out} from endpoints: " + ", ".join(f"{k}={v}" for k, v in seen.items()))
 
 
+_runtime_option = click.option(
+    "--runtime",
+    type=click.Choice(["torch", "onnx"]),
+    default="torch",
+    show_default=True,
+    help="int2planner: run the network in torch or in onnxruntime (CPU; exported and cached on first "
+    "use as RUN/model.onnx, see `int2planner export`).",
+)
+_onnx_option = click.option(
+    "--onnx",
+    "onnx_file",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="With --runtime onnx: this export of --checkpoint (`int2planner export`) instead of the cache.",
+)
+
+
+@cli.command()
+@click.option("--out", type=click.Path(path_type=Path), required=True, help="ONNX file to write (.onnx).")
+@click.option(
+    "--checkpoint",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Run folder (model.safetensors, config.json, intentions.npz); default: the bundled model.",
+)
+def export(out: Path, checkpoint: Path | None) -> None:
+    """Export the Int2Planner network to ONNX (dynamic batch; FeatureBatch tensors in, last
+    iteration's plans, logits, predictions out), with its metadata and OUT.json beside it."""
+    from int2planner.model.onnx import export_checkpoint
+    from int2planner.planners.int2planner import DEFAULT_CHECKPOINT
+
+    if checkpoint is None:
+        checkpoint = DEFAULT_CHECKPOINT
+    elif not checkpoint.exists():
+        raise InputError(f"--checkpoint {checkpoint}: no such file or folder")
+    info = export_checkpoint(checkpoint, out)
+    meta = info.metadata
+    click.echo(
+        f"wrote {info.path} and {info.sidecar.name} (preset {meta['config']['name']}, opset {meta['opset']}; "
+        f"inputs {', '.join(meta['inputs'])}; outputs {', '.join(meta['outputs'])}; "
+        f"plans within {info.max_plan_error_m:.1g} m of torch)"
+    )
+
+
 @cli.command()
 @click.option("--data", type=click.Path(path_type=Path), required=True, help="Dataset folder.")
 @click.option(
@@ -357,6 +410,8 @@ def fit_intentions_cmd(data: Path, out: Path, preset: str, max_scenarios: int) -
 @click.option(
     "--iteration", type=int, default=None, help="int2planner: output of decoder iteration k (default K)."
 )
+@_runtime_option
+@_onnx_option
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def evaluate(
     data: Path,
@@ -365,6 +420,8 @@ def evaluate(
     out: Path,
     split: str,
     iteration: int | None,
+    runtime: str,
+    onnx_file: Path | None,
     quiet: bool,
 ) -> None:
     """Open-loop metrics of a planner: plan ADE/FDE, miss rate, prediction minADE6/minFDE6, OLS."""
@@ -372,7 +429,7 @@ def evaluate(
     from int2planner.planners.registry import make_planner
     from int2planner.store import Dataset
 
-    planner = make_planner(planner_name, checkpoint)
+    planner = make_planner(planner_name, checkpoint, runtime=runtime, onnx=onnx_file)
     if iteration is not None:
         if not hasattr(planner, "use_iteration"):
             raise InputError(f"--iteration: planner {planner_name} has no decoder iterations")
@@ -413,6 +470,8 @@ def evaluate(
     help="Planner name (e.g. idm, pdm_closed) or package.module:Class.",
 )
 @click.option("--checkpoint", default=None, help="Learned planner weights.")
+@_runtime_option
+@_onnx_option
 @click.option("--mode", type=click.Choice(["nonreactive", "reactive"]), default="nonreactive")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
 @click.option("--workers", type=int, default=1, show_default=True, help="Processes (one SUMO each).")
@@ -440,6 +499,8 @@ def simulate(
     data: Path,
     planner_name: str,
     checkpoint: str | None,
+    runtime: str,
+    onnx_file: Path | None,
     mode: str,
     out: Path,
     workers: int,
@@ -459,7 +520,9 @@ def simulate(
     from int2planner.simulation.splits import read_split
     from int2planner.store import Dataset
 
-    make_planner(planner_name, checkpoint)  # bad names, user classes and checkpoints fail here, exit 2
+    # bad names, user classes, checkpoints and exports fail here, exit 2 (and --runtime onnx
+    # exports here, once, for every worker)
+    make_planner(planner_name, checkpoint, runtime=runtime, onnx=onnx_file)
     if max_steps < 1 or step_budget_s <= 0:
         raise InputError(f"--max-steps {max_steps} / --step-budget-s {step_budget_s}: must be positive")
     ids = read_split(split_file) if split_file is not None else None
@@ -467,7 +530,9 @@ def simulate(
         ids = tuple((ids if ids is not None else Dataset(data).ids())[: max(limit, 0)])
     config = SimulateConfig(
         data=data,
-        planner=PlannerSpec(planner_name, checkpoint),
+        planner=PlannerSpec(
+            planner_name, checkpoint, runtime, None if onnx_file is None else str(onnx_file.resolve())
+        ),
         episode=EpisodeConfig(mode=mode_of(mode), max_steps=max_steps, step_budget_s=step_budget_s),
         workers=workers,
         ray_address=ray_address,

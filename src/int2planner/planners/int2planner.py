@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -19,7 +20,7 @@ from int2planner.features.augment import drop_ego_state
 from int2planner.features.batch import collate
 from int2planner.features.builder import EGO_ROW, FeatureBuilder, PlannerFeatures
 from int2planner.geometry import from_frame, rotate_from_frame, wrap_angle
-from int2planner.model.io import load_model
+from int2planner.model.io import LoadedModel, load_model
 from int2planner.planners.base import (
     HISTORY_STEPS,
     Planner,
@@ -30,6 +31,9 @@ from int2planner.planners.base import (
 )
 from int2planner.scenario.containers import AgentTracks, TrafficLights
 from int2planner.scenario.types import AgentState, AgentType
+
+if TYPE_CHECKING:
+    from int2planner.model.onnx import OnnxModel
 
 # The checkpoint shipped with the package (how it was trained: weights/README.md). Planner name
 # ``int2planner`` loads it unless ``--checkpoint`` is given.
@@ -144,6 +148,20 @@ def _warm_up_input(init: PlannerInitialization) -> PlannerInput:
     return PlannerInput(history=history, ego_index=0, traffic_lights=lights)
 
 
+RUNTIMES = ("torch", "onnx")  # --runtime of evaluate and simulate
+
+
+def _onnx_session(checkpoint: Path | str, loaded: LoadedModel, onnx: Path | str | None) -> OnnxModel:
+    """The onnxruntime session of ``checkpoint``: from the export ``onnx``, or from the cached
+    export (made now when missing or stale)."""
+    from int2planner.model.onnx import OnnxModel, ensure_export, file_sha256, weights_path
+
+    weights = weights_path(checkpoint)
+    bundled = weights.resolve().parent == DEFAULT_CHECKPOINT.resolve()  # never written into
+    path = ensure_export(checkpoint, loaded, bundled=bundled) if onnx is None else Path(onnx)
+    return OnnxModel(path, loaded.config, weights_sha256=file_sha256(weights))
+
+
 class Int2Planner(Planner):
     """Int2Planner from a run folder (``model.safetensors``, ``config.json``, ``intentions.npz``)."""
 
@@ -156,18 +174,35 @@ class Int2Planner(Planner):
         device: str = "cpu",
         output_iteration: int | None = None,
         ego_state: str | None = None,
+        runtime: str = "torch",
+        onnx: Path | str | None = None,
     ):
         """``output_iteration``: plan and predict with decoder iteration k (1-based) instead of the
         last one, K (the paper's "output of the k-th layer" ablation). ``ego_state``: ``full`` or
         ``dropped`` (the ego's history and speed hidden, as in training with ``--ego-dropout``) or
         ``standstill`` (hidden only while the ego's present speed is below ``STANDSTILL_SPEED``: a
         model given its own standing state plans the logged "wait, then go", replanned forever;
-        docs/closed_loop.md); default: the run folder's ``planner.json`` if it has one, else ``full``."""
+        docs/closed_loop.md); default: the run folder's ``planner.json`` if it has one, else ``full``.
+
+        ``runtime``: ``torch`` (the module) or ``onnx``: the same features, the network run by
+        onnxruntime on the CPU (:class:`~int2planner.model.onnx.OnnxModel`, torch's thread count)
+        from the export ``onnx`` (checked against the checkpoint's config and weights), by default
+        one made now and cached (``RUN/model.onnx``; the temp dir for the bundled checkpoint)."""
+        if runtime not in RUNTIMES:
+            raise InputError(f"--runtime {runtime}: expected one of {', '.join(RUNTIMES)}")
+        if runtime != "onnx" and onnx is not None:
+            raise InputError("--onnx: give --runtime onnx too")
+        if runtime == "onnx" and str(device) != "cpu":
+            raise InputError(f"--runtime onnx runs on the CPU, not {device}")
         loaded = load_model(checkpoint, map_location=device)
         settings = _planner_settings(Path(checkpoint))
         self.ego_state = ego_state or str(settings.get("ego_state", "full"))
         if self.ego_state not in EGO_STATES:
             raise InputError(f"ego_state {self.ego_state!r}: expected one of {', '.join(EGO_STATES)}")
+        self.runtime = runtime
+        self.session: OnnxModel | None = None
+        if runtime == "onnx":
+            self.session = _onnx_session(checkpoint, loaded, onnx)
         self.model = loaded.model.to(device).eval()
         self.config = loaded.config
         self.output_iteration: int | None = None
@@ -184,6 +219,8 @@ class Int2Planner(Planner):
         k_max = self.config.model.iterations
         if k is not None and not 1 <= k <= k_max:
             raise InputError(f"--iteration {k}: this model has decoder iterations 1..{k_max}")
+        if k is not None and k != k_max and self.session is not None:
+            raise InputError(f"--iteration {k}: --runtime onnx runs the last iteration ({k_max}) only")
         self.output_iteration = k
 
     def initialize(self, initialization: PlannerInitialization) -> None:
@@ -206,8 +243,11 @@ class Int2Planner(Planner):
         ):
             batch = drop_ego_state(batch, torch.ones(1, dtype=torch.bool, device=self.device))
         k = self.output_iteration
-        out = self.model(batch, all_iterations=k is not None)
-        it = -1 if k is None else k - 1
+        if self.session is not None:  # the last iteration only (use_iteration allows no other)
+            out = self.session(batch)
+        else:
+            out = self.model(batch, all_iterations=k is not None)
+        it = -1 if k is None or self.session is not None else k - 1
         origin = feats.origin
         plans = out.plans[it][0].cpu().numpy()  # (Nq, Tf, 2) ego frame
         scores = torch.softmax(out.plan_logits[it][0], -1).cpu().numpy()

@@ -43,7 +43,7 @@ def _pdm_closed(checkpoint: Path | None) -> Planner:
     return PDMClosedPlanner()
 
 
-def _int2planner(checkpoint: Path | None) -> Planner:
+def _int2planner(checkpoint: Path | None, runtime: str = "torch", onnx: Path | None = None) -> Planner:
     try:
         from int2planner.planners import int2planner as module
     except ImportError as e:
@@ -58,7 +58,7 @@ def _int2planner(checkpoint: Path | None) -> Planner:
     if not Path(checkpoint).exists():
         raise InputError(f"--checkpoint {checkpoint}: no such file")
     try:
-        return module.Int2Planner(checkpoint)
+        return module.Int2Planner(checkpoint, runtime=runtime, onnx=onnx)
     except (FileNotFoundError, IsADirectoryError, KeyError, ValueError) as e:
         raise InputError(f"--checkpoint {checkpoint}: cannot be loaded ({e})") from None
 
@@ -125,13 +125,23 @@ def load_user_planner(target: str, checkpoint: Path | str | None = None) -> Plan
     return planner
 
 
-def make_planner(name: str, checkpoint: Path | str | None = None) -> Planner:
+def make_planner(
+    name: str, checkpoint: Path | str | None = None, runtime: str = "torch", onnx: Path | str | None = None
+) -> Planner:
     """A fresh planner called ``name`` (a built-in name or ``package.module:Class``);
-    ``checkpoint`` only for learned planners (passed to a user's class when given).
+    ``checkpoint`` only for learned planners (passed to a user's class when given). ``runtime``
+    (``torch`` or ``onnx``) and ``onnx`` (an exported file): how ``int2planner`` runs its network.
 
     Raises :class:`InputError` for unknown names (listing the valid ones), for a checkpoint
     given to a rule-based planner and for a missing checkpoint.
     """
+    if runtime != "torch" or onnx is not None:
+        if name != "int2planner":
+            flag = f"--runtime {runtime}" if runtime != "torch" else "--onnx"
+            raise InputError(f"{flag}: only planner int2planner runs a network, not {name}")
+        return _int2planner(
+            None if checkpoint is None else Path(checkpoint), runtime, None if onnx is None else Path(onnx)
+        )
     if ":" in name:
         return load_user_planner(name, checkpoint)
     if name not in PLANNERS:

@@ -72,11 +72,13 @@ class PlannerSpec:
 
     name: str
     checkpoint: str | None = None
+    runtime: str = "torch"  # or "onnx": int2planner's network through onnxruntime
+    onnx: str | None = None  # the exported file (default: the cached export of the checkpoint)
 
     def build(self) -> Planner:
         from int2planner.planners.registry import make_planner
 
-        return make_planner(self.name, checkpoint=self.checkpoint)
+        return make_planner(self.name, checkpoint=self.checkpoint, runtime=self.runtime, onnx=self.onnx)
 
 
 @dataclass(frozen=True)
@@ -115,6 +117,8 @@ class SimulateConfig:
             "max_steps": self.episode.max_steps,
             "step_budget_s": self.episode.step_budget_s,
             "threads": self.threads,
+            # plans differ in the last bits between runtimes; torch runs keep their old header
+            **({"runtime": self.planner.runtime} if self.planner.runtime != "torch" else {}),
         }
 
 

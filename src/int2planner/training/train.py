@@ -31,7 +31,52 @@ from int2planner.training.data import ScenarioStream, StreamPosition, make_loade
 from int2planner.training.schedule import LR_SCHEDULES
 
 LAST_CKPT = "checkpoints/last.ckpt"
-PRECISIONS = ("32-true", "bf16-mixed")
+PRECISIONS = ("auto", "32-true", "bf16-mixed")
+CPU_BF16_FLAGS = ("amx_bf16", "avx512_bf16")  # /proc/cpuinfo flags of native bf16 matmuls
+
+
+def auto_precision(device: str, cuda_bf16: bool = False, cpu_flags: frozenset[str] = frozenset()) -> str:
+    """``--precision auto``: ``bf16-mixed`` where the hardware runs bf16 natively (a CUDA GPU
+    with bf16, a CPU with AMX or AVX512_BF16), else ``32-true`` (bf16 emulated on other CPUs is
+    slower than float32). ``device``: ``cuda`` or ``cpu`` (anything else: ``32-true``)."""
+    if device == "cuda":
+        return "bf16-mixed" if cuda_bf16 else "32-true"
+    if device == "cpu" and any(f in cpu_flags for f in CPU_BF16_FLAGS):
+        return "bf16-mixed"
+    return "32-true"
+
+
+def cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> frozenset[str]:
+    """The CPU's feature flags (the first ``flags`` line of /proc/cpuinfo; none elsewhere)."""
+    try:
+        with open(cpuinfo) as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "flags":
+                    return frozenset(value.split())
+    except OSError:
+        pass
+    return frozenset()
+
+
+def resolve_precision(precision: str, accelerator: str) -> tuple[str, str]:
+    """The Lightning precision for ``--precision`` on ``--accelerator`` (explicit values are kept)
+    and why, e.g. ``("bf16-mixed", "auto: the CPU has amx_bf16")``."""
+    if precision != "auto":
+        return precision, "as given"
+    cuda = accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
+    if cuda:
+        bf16 = torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+        chosen = auto_precision("cuda", cuda_bf16=bf16)
+        return chosen, f"auto: the GPU {'runs' if bf16 else 'has no'} bf16"
+    if accelerator not in ("cpu", "auto"):
+        return "32-true", f"auto: accelerator {accelerator}"
+    flags = cpu_flags()
+    chosen = auto_precision("cpu", cpu_flags=flags)
+    found = [f for f in CPU_BF16_FLAGS if f in flags]
+    return chosen, "auto: the CPU has " + (
+        " and ".join(found) if found else "neither amx_bf16 nor avx512_bf16"
+    )
 
 
 @dataclass(frozen=True)
@@ -56,8 +101,10 @@ class TrainConfig:
     val_batches: int = 20
     checkpoint_every_n_steps: int = 200
     seed: int = 0
-    accelerator: str = "cpu"
-    precision: str = "32-true"  # or "bf16-mixed": bf16 linear layers (AMX CPUs, GPUs), ~1.4x here
+    accelerator: str = "auto"  # Lightning's: a GPU when there is one, else the CPU
+    # "auto": bf16-mixed where the hardware has native bf16 (resolve_precision), else 32-true;
+    # "bf16-mixed": bf16 linear layers (AMX CPUs, GPUs), ~1.4x on an AMX CPU
+    precision: str = "auto"
     intentions: Path | None = None
     intention_scenarios: int = 2000
     train_split: str = "train"
@@ -275,10 +322,11 @@ def train(cfg: TrainConfig) -> TrainResult:
         save_last=True,
         auto_insert_metric_name=False,
     )
+    precision, _ = resolve_precision(cfg.precision, cfg.accelerator)
     trainer = pl.Trainer(
         accelerator=cfg.accelerator,
         devices=cfg.devices,
-        precision=cfg.precision,
+        precision=precision,  # type: ignore[arg-type]
         max_steps=cfg.max_steps,
         max_epochs=-1,
         logger=CSVLogger(cfg.out, name="logs"),
