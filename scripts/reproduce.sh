@@ -151,10 +151,12 @@ ft() {  # ft NAME DATA FLAGS...: 1,500 steps from the bundled checkpoint
 ft ft_dropout mixed_18k --ego-dropout 0.5
 ft ft_perturb mixed_18k --state-perturbation 0.5
 ft ft_perturb_grid grid_s103_5k --state-perturbation 0.5
+ft ft_both_grid grid_s103_5k --ego-dropout 0.5 --state-perturbation 0.5
+echo '{"ego_state": "standstill"}' > "$RUNS/ft_both_grid/planner.json"
 mkdir -p "$RUNS/ft_dropout_standstill" "$RUNS/cl17ft"
 for f in model.safetensors config.json intentions.npz; do ln -sf "../ft_dropout/$f" "$RUNS/ft_dropout_standstill/$f"; done
 echo '{"ego_state": "standstill"}' > "$RUNS/ft_dropout_standstill/planner.json"
-for ck in ft_dropout ft_dropout_standstill ft_perturb ft_perturb_grid; do
+for ck in ft_dropout ft_dropout_standstill ft_perturb ft_perturb_grid ft_both_grid; do
   out="$RUNS/cl17ft/grid_s9_${ck}_nr.json"
   [ -f "$out" ] || int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner \
     --checkpoint "$RUNS/$ck" --mode nonreactive --workers 1 --quiet --out "$out"
