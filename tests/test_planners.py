@@ -152,7 +152,9 @@ def test_pdm_emergency_brake_when_a_collision_is_imminent():
     traj = _plan(pdm, sc)
     assert pdm.last_emergency
     step = np.linalg.norm(np.diff(np.concatenate([[[28.0, 0.0]], traj.xy]), axis=0), axis=1) / 0.1
-    assert step[5] < 14.0 - 2.0  # braking hard within 0.6 s
+    # braking hard within 0.8 s (jerk-limited from the present acceleration, 0 here, as the closed
+    # loop's tracker executes it)
+    assert step[7] < 14.0 - 2.0
     assert np.all(np.diff(step) <= 1e-6)
 
 

@@ -8,11 +8,18 @@ Each step:
 2. 15 proposals: lateral offsets (0, -1, +1 m) x IDM target speeds (1.0 .. 0.2 of the speed limit),
    each an IDM rollout along its offset path behind the agents on it and red-light stop lines;
 3. other agents forecast at constant velocity;
-4. each proposal tracked with the LQR tracker + kinematic bicycle for 4 s and scored: multipliers
+4. each proposal tracked with the LQR tracker + kinematic bicycle for 4 s, from the ego's present
+   acceleration (the closed loop's tracker limits the jerk from it), and scored: multipliers
    (no at-fault collision, drivable area, driving direction, making progress) times the weighted
-   mean of progress (5), time-to-collision (5) and comfort (2);
-5. the best proposal, simulated to 8 s, is the plan, unless its first at-fault collision is <= 2 s
-   ahead: then an emergency brake along the centreline.
+   mean of progress (5), time-to-collision (5) and comfort (2). The drivable area is the metric's
+   own (lane polygons united with junction areas), checked at every step with a 0.1 m margin
+   below the metric's 0.3 m; if every proposal leaves it, the least-violating ones stay in the
+   running. TTC and at-fault collisions use the metrics' notion of ahead / behind (angle from
+   the rear axle) and the TTC metric's tracks (also those alongside while between lanes or in
+   a junction); comfort is the metric's own function;
+5. the best proposal's reference (the poses its simulation tracked, 8 s) is the plan, so the
+   closed loop's tracker executes it as it was scored, unless its first at-fault collision is
+   <= 2 s ahead: then an emergency brake along the centreline.
 
 Ties go to the earlier proposal: the centreline first, faster first.
 """
@@ -22,16 +29,21 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 
 from int2planner.dynamics import EgoStateIndex as E
 from int2planner.dynamics import LQRTracker, VehicleParams, state_from_kinematics, track
-from int2planner.geometry import box_corners, boxes_overlap
+from int2planner.geometry import box_corners, boxes_overlap, relative_angle
 from int2planner.metrics.closed_loop.comfort import (  # one definition of nuPlan's comfort
     ComfortBounds,
     kinematic_accelerations,
     signals_from_states,
     within_bounds,
 )
+from int2planner.metrics.closed_loop.episode import REAR_AXLE_TO_CENTER_FRACTION as _REAR_AXLE_FRACTION
+from int2planner.metrics.closed_loop.mapgeom import map_geometry
+from int2planner.metrics.closed_loop.ttc import AHEAD_ANGLE_RAD as _AHEAD_ANGLE_RAD
+from int2planner.metrics.closed_loop.ttc import BEHIND_ANGLE_RAD as _BEHIND_ANGLE_RAD
 from int2planner.planners.base import DT_S, Planner, PlannerInitialization, PlannerInput, Trajectory
 from int2planner.planners.common import (
     IDMParams,
@@ -63,12 +75,18 @@ class PDMConfig:
     ttc_probe_s: tuple[float, ...] = (0.3, 0.6, 0.9)
     progress_ratio_min: float = 0.2
     progress_min_m: float = 1.0  # below this best progress every proposal gets full progress
-    drivable_tolerance_m: float = 0.3
-    drivable_every_steps: int = 5  # corners checked every 0.5 s
+    # corners this far outside the drivable area fail a proposal (the metric fails at 0.3 m; the
+    # margin absorbs the tracker's drift from the simulated proposal)
+    drivable_tolerance_m: float = 0.2
+    drivable_every_steps: int = 1  # corners checked at every simulated step (the metric: every frame)
     single_lane_half_width_m: float = 1.75
     weights: tuple[float, float, float] = (5.0, 5.0, 2.0)  # progress, TTC, comfort
     comfort: ComfortBounds = field(default_factory=ComfortBounds)
     agent_radius_m: float = 60.0  # agents considered: within this plus 4 s of ego travel
+    # the plan returned: the chosen proposal's reference poses, which the closed loop's tracker
+    # then follows exactly as the proposal was simulated (True), or the simulated states
+    # themselves (False: the tracker then follows a lagged copy of them, braking later than scored)
+    return_reference: bool = True
 
     def __post_init__(self) -> None:
         if self.proposal_steps > self.plan_steps:
@@ -88,6 +106,31 @@ class ProposalScores:
     multiplier: np.ndarray
     progress_m: np.ndarray
     first_at_fault_s: np.ndarray  # time of the first at-fault collision [s], inf if none
+
+
+_CLIP_MARGIN_M = 2.0  # the drivable area is clipped to the corners' bounding box plus this
+_START_TIE_M = 0.5  # a primary-route lane this close to the nearest route lane starts the centreline
+_DRIVABLE_SLACK_M = 0.05  # when every proposal leaves the drivable area: those this close to the best
+
+
+def _ego_accel(planner_input: PlannerInput) -> float:
+    """The ego's acceleration over the last step [m/s^2] (0 without one): the closed loop's
+    tracker limits the jerk from it, so the proposals are simulated from it too."""
+    h, e, t = planner_input.history, planner_input.ego_index, planner_input.present
+    if t < 1 or not h.valid[e, t - 1]:
+        return 0.0
+    v = np.hypot(h.states[e, t - 1 :, AgentState.VX], h.states[e, t - 1 :, AgentState.VY])
+    return float((v[1] - v[0]) / DT_S)
+
+
+def _start_lane(cand: np.ndarray, dist: np.ndarray, primary: np.ndarray) -> int:
+    """The lane the centreline starts on: the nearest route lane, except that a primary-route lane
+    within ``_START_TIE_M`` of it wins. Where connectors branch they overlap, and the nearest one
+    may be a secondary route's turn, whose shortest way back to the primary route's end can be a
+    loop (a U-turn) that leaves the route."""
+    near = dist <= dist[0] + _START_TIE_M
+    on_primary = near & np.isin(cand, primary)
+    return int(cand[np.argmax(on_primary)] if on_primary.any() else cand[0])
 
 
 def _corners(boxes: np.ndarray) -> np.ndarray:
@@ -111,32 +154,36 @@ class PDMClosedPlanner(Planner):
         self.last_scores: ProposalScores | None = None
         self.last_best: int = -1
         self.last_emergency: bool = False
+        self.last_outside_m: np.ndarray = np.zeros(0)
+        self.last_parts: dict[str, np.ndarray] = {}  # each scoring term per proposal (P,)
+        self._area: shapely.Geometry | None = None
+        self._junctions: shapely.Geometry | None = None
+        self._accel0 = 0.0
 
     def initialize(self, initialization: PlannerInitialization) -> None:
         self._init = initialization
         self._graph = LaneGraph(initialization.map)
         self._cache = None
-        m = initialization.map
-        drivable = np.flatnonzero(self._graph.drivable)
-        owner = m.centerline.item_index
-        same = (owner[1:] == owner[:-1]) & np.isin(owner[1:], drivable)
-        c, lb, rb = m.centerline.values, m.left_boundary.values, m.right_boundary.values
-        half = 0.5 * np.linalg.norm(lb - rb, axis=1)
-        self._seg_a, self._seg_b = c[:-1][same], c[1:][same]
-        self._seg_wa, self._seg_wb = half[:-1][same], half[1:][same]
+        # the drivable-area metric's own geometry (lane polygons united with junction areas)
+        geom = map_geometry(initialization.map)
+        self._area = geom.drivable_area
+        self._junctions = geom.junctions
+        shapely.prepare(self._junctions)
 
     # -- centreline -----------------------------------------------------------------------------
     def _centreline(self, pose: np.ndarray, speed: float) -> tuple[RoutePath, list[Path]]:
         assert self._graph is not None and self._init is not None
         m, route = self._init.map, self._init.route
         route_lanes = np.unique(np.concatenate([route.primary, route.secondary.values]).astype(np.int64))
-        cand, _ = nearest_lanes(m, pose[:2], float(pose[2]), candidates=route_lanes)
+        cand, dist = nearest_lanes(m, pose[:2], float(pose[2]), candidates=route_lanes)
         min_len = 60.0 + speed * self.config.plan_steps * DT_S * 1.5
         lanes: list[int] = []
         if len(cand):
             cost = np.full(m.num_lanes, 1e6)
             cost[route_lanes] = np.maximum(m.lane_length[route_lanes], 0.1)
-            lanes = self._graph.shortest_path(int(cand[0]), [int(route.primary[-1])], lane_cost=cost)
+            lanes = self._graph.shortest_path(
+                _start_lane(cand, dist, route.primary), [int(route.primary[-1])], lane_cost=cost
+            )
         if not lanes:
             lanes = route_lane_sequence(self._graph, route, pose[:2], float(pose[2]), min_len)
         total = float(np.sum(m.lane_length[lanes]))
@@ -193,9 +240,16 @@ class PDMClosedPlanner(Planner):
             s0, np.full(p_total, speed), v_target, obs_s_b, obs_v_b, cfg.plan_steps, cfg.idm
         )
         refs = np.stack([paths[path_of[k]].interpolate(s_roll[k]) for k in range(p_total)])  # (P, 80, 3)
+        accel0 = _ego_accel(planner_input)
+        self._accel0 = accel0
         states = track(
-            np.repeat(state0, p_total, 0), refs, cfg.plan_steps, self.vehicle, self.tracker
-        )  # (P, 80, 5)
+            np.repeat(state0, p_total, 0),
+            refs,
+            cfg.plan_steps,
+            self.vehicle,
+            self.tracker,
+            accel0=np.full(p_total, accel0),
+        )  # (P, 80, 5), jerk-limited from the present acceleration, as the closed loop executes it
 
         scores = self._score(
             states[:, : cfg.proposal_steps], state0, planner_input, centre, s_ego_c, ego_len, ego_wid
@@ -205,6 +259,8 @@ class PDMClosedPlanner(Planner):
         self.last_emergency = bool(scores.first_at_fault_s[best] <= cfg.emergency_horizon_s)
         if self.last_emergency:
             return Trajectory(self._emergency_brake(state0, centre, s_ego_c, speed))
+        if cfg.return_reference:
+            return Trajectory(refs[best])
         out = states[best]
         return Trajectory(np.stack([out[:, E.X], out[:, E.Y], out[:, E.HEADING]], axis=1))
 
@@ -216,7 +272,11 @@ class PDMClosedPlanner(Planner):
         tc = np.minimum(t, t_stop)
         s = s_ego + speed * tc - 0.5 * decel * tc * tc
         ref = centre.interpolate(s)[None]
-        st = track(state0, ref, self.config.plan_steps, self.vehicle, self.tracker)[0]
+        if self.config.return_reference:
+            return ref[0]
+        st = track(
+            state0, ref, self.config.plan_steps, self.vehicle, self.tracker, accel0=np.array([self._accel0])
+        )[0]
         return np.stack([st[:, E.X], st[:, E.Y], st[:, E.HEADING]], axis=1)
 
     # -- scoring ------------------------------------------------------------------------------------
@@ -273,6 +333,7 @@ class PDMClosedPlanner(Planner):
         s_c, lat_c = s_c.reshape(p, t + 1), lat_c.reshape(p, t + 1)
 
         multiplier = np.ones(p)
+        collision = np.ones(p)
         first_fault = np.full(p, np.inf)
         ttc_ok = np.ones(p, bool)
         n = ag["boxes"].shape[0]
@@ -288,15 +349,26 @@ class PDMClosedPlanner(Planner):
             ego_moving = full[:, 1:, E.SPEED][..., None] > 0.05
             agent_stopped = (ag["speed"] < 0.05)[None, None]
             front = x_rel > 0.5 * ego_len
-            rear = x_rel < -0.5 * ego_len
+            # ahead / behind as the metrics measure it: the angle between the ego's heading and the
+            # direction from its rear axle to the agent's centre
+            axle = full[:, 1:, :2] - _REAR_AXLE_FRACTION * ego_len * np.stack(
+                [np.cos(full[:, 1:, E.HEADING]), np.sin(full[:, 1:, E.HEADING])], axis=-1
+            )
+            ang = relative_angle(axle[:, :, None], hd, ag["boxes"][None, :, 1:, :2].transpose(0, 2, 1, 3))
+            rear = ang > _BEHIND_ANGLE_RAD
             multi_lane = (np.abs(lat_c[:, 1:]) > cfg.single_lane_half_width_m - 0.5 * ego_wid)[..., None]
             fault = hit & ego_moving & (agent_stopped | front | (~rear & multi_lane))
+            # the TTC metric's tracks: ahead (< 30 deg), or not behind (<= 150 deg) while the ego is
+            # between lanes or in a junction
+            junction = shapely.contains_xy(self._junctions, full[:, 1:, E.X], full[:, 1:, E.Y])[..., None]
+            ttc_relevant = (ang < _AHEAD_ANGLE_RAD) | ((multi_lane | junction) & ~rear)
             any_fault = fault.any(axis=1)  # (P, N)
             types = ag["types"]
             is_obj = types == AgentType.STATIC
             n_obj = any_fault[:, is_obj].sum(axis=1)
             n_other = any_fault[:, ~is_obj].sum(axis=1)
-            multiplier *= np.where(n_other > 0, 0.0, np.maximum(0.0, 1.0 - n_obj / 2.0))
+            collision = np.where(n_other > 0, 0.0, np.maximum(0.0, 1.0 - n_obj / 2.0))
+            multiplier *= collision
             step_fault = fault.any(axis=2)  # (P, T)
             first_fault = np.where(step_fault.any(axis=1), (np.argmax(step_fault, axis=1) + 1) * DT_S, np.inf)
             # time to collision: ego and agents projected ahead at constant velocity
@@ -312,15 +384,17 @@ class PDMClosedPlanner(Planner):
                 probe = boxes_overlap(
                     _corners(fwd)[:, :, None], _corners(ab.transpose(1, 0, 2))[None]
                 )  # (P, T, N)
-                ttc_hit = probe & ~hit & ~already[:, None] & (x_rel > 0) & ego_moving
+                ttc_hit = probe & ~hit & ~already[:, None] & ttc_relevant & ego_moving
                 ttc_ok &= ~ttc_hit.any(axis=(1, 2))
-        multiplier *= self._drivable(ego_box)
+        drivable = self._drivable(ego_box)
+        multiplier *= drivable
         # driving direction: distance driven backwards along the centreline within 1 s
         ds = np.diff(s_c, axis=1)
         win = min(10, ds.shape[1])
         kernel = np.ones(win)
         back = np.array([-np.min(np.convolve(row, kernel, mode="valid")) for row in ds])
-        multiplier *= np.where(back > 6.0, 0.0, np.where(back > 2.0, 0.5, 1.0))
+        direction = np.where(back > 6.0, 0.0, np.where(back > 2.0, 0.5, 1.0))
+        multiplier *= direction
         progress = s_c[:, -1] - s_c[:, 0]
         ok = multiplier > 0
         best_progress = float(np.max(progress[ok])) if ok.any() else 0.0
@@ -330,33 +404,48 @@ class PDMClosedPlanner(Planner):
         else:
             ratio = np.ones(p)
         comfort = self._comfortable(full)
+        self.last_parts = {
+            "collision": collision,
+            "drivable": drivable,
+            "direction": direction,
+            "progress_ratio": ratio,
+            "ttc": ttc_ok.astype(float),
+            "comfort": comfort,
+        }
         w = np.asarray(cfg.weights)
         weighted = (w[0] * ratio + w[1] * ttc_ok + w[2] * comfort) / w.sum()
         return ProposalScores(multiplier * weighted, multiplier, progress, first_fault)
 
     def _drivable(self, ego_box: np.ndarray) -> np.ndarray:
-        """(P,) 1 where every checked corner is within ``drivable_tolerance_m`` of a drivable lane."""
-        cfg = self.config
-        boxes = ego_box[:, :: cfg.drivable_every_steps]
-        corners = _corners(boxes)
-        pts = corners.reshape(-1, 2)
-        centre = ego_box[0, 0, :2]
-        reach = float(np.max(np.linalg.norm(pts - centre, axis=1))) + 10.0
-        near = np.minimum(
-            np.linalg.norm(self._seg_a - centre, axis=1), np.linalg.norm(self._seg_b - centre, axis=1)
-        )
-        sel = near <= reach + 50.0
-        a, b, wa, wb = self._seg_a[sel], self._seg_b[sel], self._seg_wa[sel], self._seg_wb[sel]
-        if len(a) == 0:
-            return np.zeros(ego_box.shape[0])
-        d = b - a
-        u = np.clip(
-            np.einsum("kpj,pj->kp", pts[:, None] - a[None], d) / np.maximum((d * d).sum(1), 1e-9), 0.0, 1.0
-        )
-        foot = a[None] + u[..., None] * d[None]
-        excess = np.linalg.norm(pts[:, None] - foot, axis=-1) - (wa + u * (wb - wa))
-        inside = excess.min(axis=1) <= cfg.drivable_tolerance_m
-        return inside.reshape(ego_box.shape[0], -1).all(axis=1).astype(float)
+        """(P,) 1 where no corner of the ego, at any simulated step, is ``drivable_tolerance_m`` or
+        more outside the metric's drivable area (:func:`~int2planner.metrics.closed_loop.mapgeom.
+        map_geometry`: the union of the drivable lane polygons and the junction areas). The
+        present (row 0) is excluded: no proposal can change it. Sets ``last_outside_m`` (P,), each
+        proposal's largest corner distance outside [m]."""
+        outside = self._outside_m(ego_box[:, 1 :: self.config.drivable_every_steps])
+        self.last_outside_m = outside
+        ok = outside < self.config.drivable_tolerance_m
+        if not ok.any():  # all fail: keep the least-violating ones in the running, not proposal 0
+            ok = outside <= outside.min() + _DRIVABLE_SLACK_M
+        return ok.astype(float)
+
+    def _outside_m(self, boxes: np.ndarray) -> np.ndarray:
+        """(P,) largest distance [m] of a corner of ``boxes`` (P, T, 5) outside the drivable area
+        (exact up to ``_CLIP_MARGIN_M``: the area is clipped around the corners first, which keeps
+        the distance queries local and cheap)."""
+        assert self._area is not None
+        pts = _corners(boxes).reshape(-1, 2)
+        lo, hi = pts.min(axis=0) - _CLIP_MARGIN_M, pts.max(axis=0) + _CLIP_MARGIN_M
+        local = shapely.clip_by_rect(self._area, lo[0], lo[1], hi[0], hi[1])
+        dist = np.zeros(len(pts))
+        if local.is_empty:
+            dist[:] = _CLIP_MARGIN_M
+        else:
+            shapely.prepare(local)
+            out = ~shapely.contains_xy(local, pts[:, 0], pts[:, 1])
+            if out.any():
+                dist[out] = np.minimum(shapely.distance(local, shapely.points(pts[out])), _CLIP_MARGIN_M)
+        return dist.reshape(boxes.shape[0], -1).max(axis=1)
 
     def _comfortable(self, full: np.ndarray) -> np.ndarray:
         """(P,) 1 where the simulated motion meets nuPlan's comfort bounds, computed by the metric's
