@@ -161,3 +161,8 @@ for ck in ft_dropout ft_dropout_standstill ft_perturb ft_perturb_grid ft_both_gr
   [ -f "$out" ] || int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner \
     --checkpoint "$RUNS/$ck" --mode nonreactive --workers 1 --quiet --out "$out"
 done
+
+# 10. 2026-12-17: PDM-Closed after its fixes against IDM (docs/closed_loop.md, section 7)
+for set in random_s201 spider_s202 krems_s203; do
+  python scripts/pdm_vs_idm.py "$RUNS/data/cl_$set" 20 nonreactive "$RUNS/pdm_vs_idm_v2" --step-budget-s 5 --save-episodes
+done
