@@ -11,18 +11,10 @@ from pathlib import Path
 import pytest
 
 from int2planner.cli import main
+from int2planner.metrics.closed_loop import MetricName
 from int2planner.viz.report import build_report, safe_name
 
-METRICS = (
-    "no_ego_at_fault_collisions",
-    "drivable_area_compliance",
-    "driving_direction_compliance",
-    "ego_is_making_progress",
-    "ego_progress",
-    "time_to_collision_within_bound",
-    "speed_limit_compliance",
-    "ego_is_comfortable",
-)
+METRICS = tuple(str(m) for m in MetricName)  # the closed-loop metrics, in the result's order
 TYPES = {
     "scn-alpha": ["changing_lane"],
     "scn-beta": ["starting_left_turn", "changing_lane"],
