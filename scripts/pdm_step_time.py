@@ -10,14 +10,11 @@ alternately, twice, and the median / 90th percentile / largest step times are pr
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import subprocess
-import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from _gitrev import module_at
 
 from int2planner.planners.pdm_closed import PDMClosedPlanner
 from int2planner.simulation.episode import EpisodeConfig, run_episode
@@ -25,19 +22,7 @@ from int2planner.store import Dataset
 
 
 def _old_class(rev: str):
-    src = subprocess.run(
-        ["git", "show", f"{rev}:src/int2planner/planners/pdm_closed.py"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    path = Path(tempfile.mkdtemp()) / "pdm_closed_old.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("pdm_closed_old", path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["pdm_closed_old"] = mod
-    spec.loader.exec_module(mod)
-    return mod.PDMClosedPlanner
+    return module_at(rev, "src/int2planner/planners/pdm_closed.py", "pdm_closed_old").PDMClosedPlanner
 
 
 def main() -> None:

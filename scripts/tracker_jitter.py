@@ -16,13 +16,10 @@ second step of the scenario), the largest distance [m] of a fitted position from
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+from _gitrev import module_at
 
 from int2planner.dynamics import track as track_now
 
@@ -40,20 +37,7 @@ CASES = [  # name, speed [m/s], sigma along [m], across [m], heading [rad]
 
 def _old_track(rev: str):
     """``track`` of the tracker at git revision ``rev`` (before the dynamics/ refactor)."""
-    src = subprocess.run(
-        ["git", "show", f"{rev}:src/int2planner/simulation/controller.py"],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    path = Path(tempfile.mkdtemp()) / "old_controller.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("old_controller", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["old_controller"] = mod
-    spec.loader.exec_module(mod)
-    return mod.track
+    return module_at(rev, "src/int2planner/simulation/controller.py", "old_controller").track
 
 
 def replanned(track, v: float, s_lon: float, s_lat: float, s_head: float, seed: int) -> tuple[float, float]:

@@ -19,31 +19,21 @@ import shapely
 from int2planner.cli import main
 from int2planner.geometry import box_corners, boxes_overlap
 from int2planner.metrics.closed_loop import score_episode
-from int2planner.planners.base import Planner, Trajectory
 from int2planner.scenario.types import AgentState, AgentType, AreaKind, LaneKind
 from int2planner.simulation.episode import EpisodeConfig
 from int2planner.simulation.recording import episode_file_name, failure_events, load_episode
 from int2planner.simulation.runner import PlannerSpec, SimulateConfig, episode_files, run_simulation
 from int2planner.viz.animate import FAIL_COLOR, animate_episode
 from test_metrics_closed_loop import F, drive, episode
+from test_simulation import OffRoadPlanner
 
 STEPS = 20
 
 
-class Sideways(Planner):
+class Sideways(OffRoadPlanner):
     """Plans a straight line square to the ego's heading at t0, 6 m/s: off the road."""
 
-    def initialize(self, initialization) -> None:
-        self.heading: float | None = None
-
-    def compute_trajectory(self, planner_input) -> Trajectory:
-        s = planner_input.history.states[planner_input.ego_index, -1]
-        x, y, h = s[AgentState.X], s[AgentState.Y], s[AgentState.HEADING]
-        if self.heading is None:
-            self.heading = float(h + 0.5 * np.pi)
-        d = 0.6 * np.arange(1, 81)
-        xy = np.stack([x + d * np.cos(self.heading), y + d * np.sin(self.heading)], axis=1)
-        return Trajectory(np.concatenate([xy, np.full((80, 1), self.heading)], axis=1))
+    step_m = 0.6
 
 
 # -- the first failing frame of each metric: known answers on the hand-made road -----------------

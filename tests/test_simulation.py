@@ -76,6 +76,8 @@ class OffRoadPlanner(RaisingPlanner):
     libsumo 1.28 after one particular learned plan; this plan does not reproduce the crash, the
     test checks that the ego leaves SUMO.)"""
 
+    step_m = 0.5  # per 0.1 s
+
     def initialize(self, initialization) -> None:
         self.heading: float | None = None
 
@@ -84,7 +86,7 @@ class OffRoadPlanner(RaisingPlanner):
         x, y, h = s[AgentState.X], s[AgentState.Y], s[AgentState.HEADING]
         if self.heading is None:
             self.heading = float(h + 0.5 * np.pi)
-        d = 0.5 * np.arange(1, 81)
+        d = self.step_m * np.arange(1, 81)
         return Trajectory(
             np.stack(
                 [x + d * np.cos(self.heading), y + d * np.sin(self.heading), np.full(80, self.heading)],
