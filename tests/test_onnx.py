@@ -284,7 +284,7 @@ def test_runtime_bad_input_exits_2(tiny_run, tmp_path, capsys):
         (["--planner", "int2planner", "--checkpoint", str(tiny_run), "--runtime", "onnx", "--onnx",
           str(tmp_path / "missing.onnx")], "no such file"),
         (["--planner", "int2planner", "--checkpoint", str(tiny_run), "--onnx", export], "--runtime onnx"),
-        (["--planner", "idm", "--runtime", "onnx"], "only planner int2planner"),
+        (["--planner", "idm", "--runtime", "onnx"], "only planners int2planner and int2planner_hybrid"),
         (["--planner", "int2planner", "--checkpoint", str(tiny_run), "--runtime", "onnx", "--iteration",
           "1"], "last iteration"),
         (["--planner", "int2planner", "--checkpoint", str(tmp_path / "nope"), "--runtime", "onnx"],

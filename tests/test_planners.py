@@ -159,7 +159,14 @@ def test_pdm_emergency_brake_when_a_collision_is_imminent():
 
 
 def test_registry_names_and_errors():
-    assert set(PLANNERS) == {"log_replay", "constant_velocity", "idm", "pdm_closed", "int2planner"}
+    assert set(PLANNERS) == {
+        "log_replay",
+        "constant_velocity",
+        "idm",
+        "pdm_closed",
+        "int2planner",
+        "int2planner_hybrid",
+    }
     for name in ("log_replay", "constant_velocity", "idm", "pdm_closed"):
         assert make_planner(name).name == name
     with pytest.raises(InputError, match="valid names: log_replay, constant_velocity, idm, pdm_closed"):

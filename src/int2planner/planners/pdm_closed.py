@@ -171,6 +171,12 @@ class PDMClosedPlanner(Planner):
         shapely.prepare(self._junctions)
 
     # -- centreline -----------------------------------------------------------------------------
+    def reference_line(self, pose: np.ndarray, speed: float) -> RoutePath:
+        """The route centreline the proposals follow from the ego's ``pose`` (3,) at ``speed``
+        [m/s]: lanes from the ego's route lane to the primary route's end, extended forward
+        (Int2Planner* constrains its plans to it too)."""
+        return self._centreline(pose, speed)[0]
+
     def _centreline(self, pose: np.ndarray, speed: float) -> tuple[RoutePath, list[Path]]:
         assert self._graph is not None and self._init is not None
         m, route = self._init.map, self._init.route
@@ -428,6 +434,11 @@ class PDMClosedPlanner(Planner):
         if not ok.any():  # all fail: keep the least-violating ones in the running, not proposal 0
             ok = outside <= outside.min() + _DRIVABLE_SLACK_M
         return ok.astype(float)
+
+    def outside_drivable_m(self, boxes: np.ndarray) -> np.ndarray:
+        """(P,) largest distance [m] of a corner of ``boxes`` (P, T, 5) outside the metric's
+        drivable area (after :meth:`initialize`; see :meth:`_outside_m`)."""
+        return self._outside_m(boxes)
 
     def _outside_m(self, boxes: np.ndarray) -> np.ndarray:
         """(P,) largest distance [m] of a corner of ``boxes`` (P, T, 5) outside the drivable area

@@ -63,15 +63,23 @@ def _int2planner(checkpoint: Path | None, runtime: str = "torch", onnx: Path | N
         raise InputError(f"--checkpoint {checkpoint}: cannot be loaded ({e})") from None
 
 
+def _int2planner_hybrid(checkpoint: Path | None, runtime: str = "torch", onnx: Path | None = None) -> Planner:
+    from int2planner.planners.int2planner_hybrid import Int2PlannerHybrid
+
+    model = _int2planner(checkpoint, runtime, onnx)
+    return Int2PlannerHybrid(model)  # type: ignore[arg-type]
+
+
 PLANNERS: dict[str, Callable[[Path | None], Planner]] = {
     "log_replay": _log_replay,
     "constant_velocity": _constant_velocity,
     "idm": _idm,
     "pdm_closed": _pdm_closed,
     "int2planner": _int2planner,
+    "int2planner_hybrid": _int2planner_hybrid,
 }
 
-LEARNED = {"int2planner"}
+LEARNED = {"int2planner", "int2planner_hybrid"}
 
 
 def _import_module(module: str, flag: str):
@@ -136,10 +144,13 @@ def make_planner(
     given to a rule-based planner and for a missing checkpoint.
     """
     if runtime != "torch" or onnx is not None:
-        if name != "int2planner":
+        if name not in LEARNED:
             flag = f"--runtime {runtime}" if runtime != "torch" else "--onnx"
-            raise InputError(f"{flag}: only planner int2planner runs a network, not {name}")
-        return _int2planner(
+            raise InputError(
+                f"{flag}: only planners {' and '.join(sorted(LEARNED))} run a network, not {name}"
+            )
+        build = _int2planner_hybrid if name == "int2planner_hybrid" else _int2planner
+        return build(
             None if checkpoint is None else Path(checkpoint), runtime, None if onnx is None else Path(onnx)
         )
     if ":" in name:

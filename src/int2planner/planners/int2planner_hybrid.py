@@ -1,0 +1,515 @@
+"""Int2Planner*: the learned plan, post-processed by rules (the paper's appendix, "Post-Processing").
+
+The paper says only: "a reference line is generated from the route path to constrain the lateral
+displacement of the planning trajectory. Then, collision detection is performed between the
+prediction trajectory and the planning trajectory. The final planned trajectory is generated
+through iterative optimization based on these constrains." The rest is our design
+(docs/hybrid.md, with every parameter of :class:`HybridConfig`). Each step, for each of the
+``candidates`` most confident ego modes of the model:
+
+1. **reference line**: PDM-Closed's route centreline (:meth:`PDMClosedPlanner.reference_line`);
+   the plan's points are projected onto it: arc length ``s*(t)`` and lateral offset ``d*(t)``;
+2. **lateral constraint**: ``d*`` clipped to ``+-lateral_limit_m``, fitted smooth from the ego's
+   present offset (least squares with penalties on its second and third differences), and changed
+   by at most ``max_lateral_slope`` per metre of progress (a car cannot move sideways standing);
+3. **collision detection against the model's own predictions** (not the logged future): every
+   predicted mode of an agent with confidence >= ``min_prediction_score`` (the most likely one
+   always), and agents the model did not predict at constant velocity, give at each time the
+   interval of reference arc length where the ego's box would overlap theirs. Unless the learned
+   plan is past that interval when the agent enters the ego's corridor (it goes first), the
+   ego must stay
+   ``gap_m`` behind it (and ``headway_s`` x the agent's speed along the path, as a cap on the
+   fit's target, so a follower that is too close falls back smoothly): an upper bound
+   ``ub(t)`` on ``s(t)``, kept monotone. Red-light stop lines the ego can still stop at bound it too;
+4. **longitudinal optimisation**: ``s(t)`` fitted to ``s*(t)`` by bounded linear least squares
+   (an active-set quadratic program) with acceleration and jerk penalties, from the present speed
+   and acceleration, within ``[s_ego, ub(t)]``;
+5. **check and iterate**: the trajectory's boxes are tested against the predicted boxes in 2-D at
+   every 0.1 s (agents behind the ego and those overlapping it now are not its to avoid); a
+   collision at step k caps ``s`` from step k on further behind where it collided; a corner
+   outside the drivable area (the metric's geometry) halves the lateral limit. At most
+   ``max_iterations`` rounds.
+
+The most confident candidate that ends free of predicted collisions and inside the drivable area
+is returned; if there is none, the one whose first predicted collision is latest. The model's plan
+is always the starting point: without obstacles, red lights or lateral excursions the result is
+the plan, smoothed.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+
+import numpy as np
+
+from int2planner.dynamics import VehicleParams
+from int2planner.geometry import box_corners, boxes_overlap, relative_angle, wrap_angle
+from int2planner.metrics.closed_loop.episode import REAR_AXLE_TO_CENTER_FRACTION
+from int2planner.metrics.closed_loop.ttc import BEHIND_ANGLE_RAD
+from int2planner.planners.base import (
+    DT_S,
+    Planner,
+    PlannerInitialization,
+    PlannerInput,
+    Predictions,
+    Trajectory,
+)
+from int2planner.planners.common import Path, RoutePath, ego_kinematics, red_light_stops
+from int2planner.planners.int2planner import Int2Planner, Int2PlannerOutputs
+from int2planner.planners.pdm_closed import PDMClosedPlanner
+from int2planner.scenario.types import AgentState
+
+
+@dataclass(frozen=True)
+class HybridConfig:
+    """Int2Planner*'s post-processing settings. Units: m, s, m/s, m/s^2."""
+
+    candidates: int = 3  # the most confident ego modes post-processed
+    lateral_limit_m: float = 0.5  # |offset| from the reference line a plan may keep
+    lateral_accel_weight: float = 4.0  # penalties of the lateral fit (per 0.1 s step, squared)
+    lateral_jerk_weight: float = 1.0
+    max_lateral_slope: float = 0.25  # lateral change per metre of progress
+    accel_weight: float = 1.0  # longitudinal fit: acceleration penalty [1/(m/s^2)^2 per m^2]
+    jerk_weight: float = 0.3  # and jerk penalty [1/(m/s^3)^2 per m^2]
+    min_prediction_score: float = 0.15  # agent modes below this confidence are not checked
+    gap_m: float = 2.0  # kept to a predicted agent ahead, bumper to bumper, standing
+    headway_s: float = 1.0  # plus this times the agent's speed along the path (soft)
+    corridor_margin_m: float = 0.3  # lateral margin of the ego's swept corridor
+    aligned_angle_rad: float = float(np.deg2rad(60.0))  # agents this close to the path's heading are followed
+    respect_red_lights: bool = True
+    stop_decel: float = 4.0  # a red light is obeyed where the ego can stop at this deceleration
+    max_iterations: int = 5
+    backoff_m: float = 1.5  # a 2-D collision at step k caps s at (s_k - backoff x round) from k on
+    drivable_tolerance_m: float = 0.2  # corners this far outside the drivable area fail a candidate
+    st_every_steps: int = 5  # the reference-line interval check every 0.5 s (2-D check: every step)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+
+    def __post_init__(self) -> None:
+        if self.candidates < 1 or self.max_iterations < 1 or self.st_every_steps < 1:
+            raise ValueError("HybridConfig: candidates, max_iterations and st_every_steps must be >= 1")
+        if self.lateral_limit_m < 0 or self.gap_m < 0 or self.headway_s < 0:
+            raise ValueError("HybridConfig: lateral_limit_m, gap_m and headway_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class CandidateResult:
+    """One post-processed mode: ``poses`` (T, 3), the model's ``mode`` and ``confidence``, whether
+    it ended ``collision_free`` (against the predictions) and ``inside`` the drivable area, the time
+    of its first predicted collision [s] (inf if none), ``iterations`` used, ``capped`` (T,) bool:
+    steps where a bound (obstacle or red light) held ``s`` below the plan's."""
+
+    poses: np.ndarray
+    mode: int
+    confidence: float
+    collision_free: bool
+    inside: bool
+    first_collision_s: float
+    iterations: int
+    capped: np.ndarray
+
+
+def profile_matrix(steps: int, dt: float, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Finite differences of ``order`` (2: acceleration, 3: jerk) of x_1..x_T at 0.1 s steps,
+    split into the part on the unknowns (T, T) and on the known x_-2, x_-1, x_0 (T, 3)."""
+    coef = {2: np.array([1.0, -2.0, 1.0]), 3: np.array([1.0, -3.0, 3.0, -1.0])}[order] / dt**order
+    full = np.zeros((steps, steps + 3))  # columns: x_-2, x_-1, x_0, x_1 .. x_T
+    for k in range(steps):  # row k: the difference ending at x_{k+1}
+        hi = k + 3  # column of x_{k+1}
+        full[k, hi - len(coef) + 1 : hi + 1] = coef[::-1]
+    return full[:, 3:], full[:, :3]
+
+
+@functools.lru_cache(maxsize=16)
+def _normal_equations(steps: int, dt: float, accel_weight: float, jerk_weight: float):
+    """H (T, T) = A^T A of :func:`fit_profile`'s least squares and the map from the known past
+    (3,) to its part of A^T b, (T, 3); cached per settings (the same every step)."""
+    a_acc, k_acc = profile_matrix(steps, dt, 2)
+    a_jerk, k_jerk = profile_matrix(steps, dt, 3)
+    h = np.eye(steps) + accel_weight * a_acc.T @ a_acc + jerk_weight * a_jerk.T @ a_jerk
+    known_to_g = -(accel_weight * a_acc.T @ k_acc + jerk_weight * a_jerk.T @ k_jerk)
+    return h, known_to_g
+
+
+def bounded_quadratic(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """argmin 0.5 x^T h x - g^T x subject to lo <= x <= hi, for a positive definite ``h`` (T, T):
+    the primal active-set method (Nocedal & Wright, Algorithm 16.3) from the clipped
+    unconstrained solution. The bounds here are mostly a contiguous tail of upper bounds, so it
+    ends in a handful of small solves; equal to :func:`scipy.optimize.lsq_linear` on the same
+    problem (tests/test_hybrid.py) and far cheaper at T = 80."""
+    n = len(g)
+    x = np.clip(np.linalg.solve(h, g), lo, hi)
+    at_hi = x >= hi
+    at_lo = ~at_hi & (x <= lo)
+    for _ in range(10 * n):
+        fixed = at_hi | at_lo
+        free = ~fixed
+        target = x.copy()
+        if free.any():
+            rhs = g[free] - h[np.ix_(free, fixed)] @ x[fixed]
+            target[free] = np.linalg.solve(h[np.ix_(free, free)], rhs)
+        step = target - x
+        if np.max(np.abs(step), initial=0.0) > 1e-12:  # move towards it, stop at the first bound
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where(step > 0, (hi - x) / step, np.where(step < 0, (lo - x) / step, np.inf))
+            room = np.where(free, room, np.inf)
+            alpha = min(1.0, float(np.min(room)))
+            x = x + alpha * step
+            if alpha < 1.0:
+                j = int(np.argmin(room))
+                x[j] = hi[j] if step[j] > 0 else lo[j]
+                at_hi[j], at_lo[j] = step[j] > 0, step[j] < 0
+                continue
+        grad = h @ x - g  # at an upper bound the objective must want x higher (grad <= 0)
+        wrong = np.where(at_hi, grad, 0.0) - np.where(at_lo, grad, 0.0)
+        wrong[hi - lo <= 1e-12] = 0.0  # lo == hi: pinned
+        j = int(np.argmax(wrong))
+        if wrong[j] <= 1e-9:
+            break
+        at_hi[j] = at_lo[j] = False
+    return np.clip(x, lo, hi)
+
+
+def fit_profile(
+    target: np.ndarray,
+    x0: float,
+    v0: float,
+    a0: float,
+    accel_weight: float,
+    jerk_weight: float,
+    lower: np.ndarray | float | None = None,
+    upper: np.ndarray | None = None,
+    dt: float = DT_S,
+) -> np.ndarray:
+    """x_1..x_T (T,) closest to ``target`` (T,) with penalties on acceleration and jerk
+    (sum of squares, weighted), from the present x0, rate v0 and its rate a0 (the past
+    extrapolated at constant a0), within ``[lower, upper]`` (:func:`bounded_quadratic`)."""
+    t = len(target)
+    known = np.array([x0 - 2 * v0 * dt + 2 * a0 * dt * dt, x0 - v0 * dt + 0.5 * a0 * dt * dt, x0])
+    h, known_to_g = _normal_equations(t, float(dt), float(accel_weight), float(jerk_weight))
+    g = np.asarray(target, float) + known_to_g @ known
+    if lower is None and upper is None:
+        return np.linalg.solve(h, g)
+    lo = np.broadcast_to(-np.inf if lower is None else np.asarray(lower, float), (t,))
+    hi = np.full(t, np.inf) if upper is None else np.maximum(np.asarray(upper, float), lo)
+    return bounded_quadratic(h, g, lo, hi)
+
+
+def _boxes_corners(boxes: np.ndarray) -> np.ndarray:
+    """(..., 4, 2) corners of boxes (..., 5): x, y, heading, half length, half width."""
+    return box_corners(boxes[..., :2], boxes[..., 2], 2.0 * boxes[..., 3], 2.0 * boxes[..., 4])
+
+
+def _headings_along(xy: np.ndarray, heading0: np.ndarray, min_step_m: float = 0.05) -> np.ndarray:
+    """(N, T) headings of trajectories ``xy`` (N, T, 2) that start 0.1 s after the present (present
+    positions prepended by the caller as column 0 of ``xy``): the direction of each step where it
+    moves ``min_step_m`` or more, else the last such direction (from ``heading0`` (N,))."""
+    d = np.diff(xy, axis=1)  # (N, T - 1, 2)
+    moving = np.linalg.norm(d, axis=-1) >= min_step_m
+    raw = np.arctan2(d[..., 1], d[..., 0])
+    raw = np.concatenate([heading0[:, None], raw], axis=1)
+    moving = np.concatenate([np.ones((len(xy), 1), bool), moving], axis=1)
+    idx = np.where(moving, np.arange(raw.shape[1])[None], 0)
+    idx = np.maximum.accumulate(idx, axis=1)
+    return np.take_along_axis(raw, idx, axis=1)[:, 1:]
+
+
+class Int2PlannerHybrid(Planner):
+    """Int2Planner* (see the module docstring): an :class:`Int2Planner` plus post-processing."""
+
+    name = "int2planner_hybrid"
+    needs_route = True
+
+    def __init__(self, model: Int2Planner, config: HybridConfig | None = None):
+        self.model = model
+        self.config = config or HybridConfig()
+        self._pdm = PDMClosedPlanner(vehicle=self.config.vehicle)  # reference line, drivable area
+        self._init: PlannerInitialization | None = None
+        self.last_candidates: list[CandidateResult] = []
+        self.last_choice: int = -1
+        self.last_outputs: Int2PlannerOutputs | None = None
+
+    @classmethod
+    def from_checkpoint(
+        cls, checkpoint: FsPath | str, config: HybridConfig | None = None, **model_kwargs
+    ) -> Int2PlannerHybrid:
+        return cls(Int2Planner(checkpoint, **model_kwargs), config)
+
+    def initialize(self, initialization: PlannerInitialization) -> None:
+        self._init = initialization
+        self.model.initialize(initialization)
+        self._pdm.initialize(initialization)
+        self.last_candidates, self.last_choice, self.last_outputs = [], -1, None
+
+    def last_predictions(self) -> Predictions | None:
+        return self.model.last_predictions()
+
+    # -- agents -----------------------------------------------------------------------------------
+    def _agent_boxes(self, planner_input: PlannerInput, out: Int2PlannerOutputs, steps: int) -> np.ndarray:
+        """(K, steps, 5) boxes (x, y, heading, half length, half width) of the other agents over
+        the plan's steps: each predicted mode that counts (see the module docstring), and agents
+        the model did not predict at constant velocity from their present state."""
+        h, t, e = planner_input.history, planner_input.present, planner_input.ego_index
+        cfg = self.config
+        rows: list[np.ndarray] = []
+        predicted = np.zeros(h.num_agents, bool)
+        if out.predictions is not None and out.prediction_scores is not None and len(out.prediction_agents):
+            preds = out.predictions[:, :, :steps]  # (A, M, T, 2)
+            if preds.shape[2] < steps:  # hold the last position past the predicted horizon
+                pad = np.repeat(preds[:, :, -1:], steps - preds.shape[2], axis=2)
+                preds = np.concatenate([preds, pad], axis=2)
+            scores = out.prediction_scores
+            keep = (scores >= cfg.min_prediction_score) | (scores == scores.max(axis=1, keepdims=True))
+            a_idx, m_idx = np.nonzero(keep)
+            agents = out.prediction_agents[a_idx]
+            predicted[out.prediction_agents] = True
+            st = h.states[agents, t]
+            xy = np.concatenate([st[:, None, AgentState.X : AgentState.Y + 1], preds[a_idx, m_idx]], axis=1)
+            heading = _headings_along(xy, st[:, AgentState.HEADING])
+            b = np.empty((len(agents), steps, 5))
+            b[..., :2], b[..., 2] = xy[:, 1:], heading
+            b[..., 3], b[..., 4] = 0.5 * h.length[agents, None], 0.5 * h.width[agents, None]
+            rows.append(b)
+        cv = np.flatnonzero(h.valid[:, t] & ~predicted & (np.arange(h.num_agents) != e))
+        if len(cv):
+            st = h.states[cv, t]
+            tt = (np.arange(steps) + 1) * DT_S
+            b = np.empty((len(cv), steps, 5))
+            b[..., 0] = st[:, None, AgentState.X] + st[:, None, AgentState.VX] * tt
+            b[..., 1] = st[:, None, AgentState.Y] + st[:, None, AgentState.VY] * tt
+            b[..., 2] = st[:, None, AgentState.HEADING]
+            b[..., 3], b[..., 4] = 0.5 * h.length[cv, None], 0.5 * h.width[cv, None]
+            rows.append(b)
+        return np.concatenate(rows) if rows else np.zeros((0, steps, 5))
+
+    # -- constraints ------------------------------------------------------------------------------
+    def _interval_bound(
+        self,
+        centre: Path,
+        s_ego: float,
+        target_s: np.ndarray,
+        target_d: np.ndarray,
+        agents: np.ndarray,
+        ego_len: float,
+        ego_wid: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds (T,) on the ego's arc length from the agents' intervals on the reference line
+        (module docstring, step 3), inf where nothing bounds it, both monotone non-decreasing:
+        the hard one keeps ``gap_m`` to the interval; the soft one also the headway (``headway_s``
+        x the agent's speed along the path), and only caps the fit's target (a follower that is too close
+        falls back smoothly, it does not brake at once). ``target_d`` (T,): the plan's lateral
+        offsets, where the ego's box is centred across the reference."""
+        cfg = self.config
+        steps = len(target_s)
+        ub = np.full(steps, np.inf)
+        if len(agents) == 0:
+            return ub, ub.copy()
+        ks = np.arange(cfg.st_every_steps - 1, steps, cfg.st_every_steps)
+        if ks[-1] != steps - 1:
+            ks = np.append(ks, steps - 1)
+        b = agents[:, ks]  # (K, S, 5)
+        s_a, lat = centre.project(b[..., :2].reshape(-1, 2))
+        s_a, lat = s_a.reshape(b.shape[:2]), lat.reshape(b.shape[:2])
+        path_h = centre.interpolate(s_a)[..., 2]
+        dh = wrap_angle(b[..., 2] - path_h)
+        lat_ext = np.abs(b[..., 3] * np.sin(dh)) + np.abs(b[..., 4] * np.cos(dh))
+        lon_ext = np.abs(b[..., 3] * np.cos(dh)) + np.abs(b[..., 4] * np.sin(dh))
+        on = np.abs(lat - target_d[ks][None]) <= lat_ext + 0.5 * ego_wid + cfg.corridor_margin_m
+        s_lo = s_a - lon_ext - 0.5 * ego_len
+        s_hi = s_a + lon_ext + 0.5 * ego_len
+        ahead = s_lo > s_ego  # an interval that holds the ego now is not its to avoid by braking
+        # the learned plan goes first when it is past the interval by the time the agent enters
+        # the corridor; otherwise the ego yields to it for as long as it is there
+        first = np.argmax(on & ahead, axis=1)  # (K,) first sample in the corridor
+        rows = np.arange(len(b))
+        not_passed = (target_s[ks][first] <= s_hi[rows, first])[:, None]
+        # the agent's own speed along the path: a follower's distance at steady state
+        v_along = np.gradient(s_a, ks * DT_S, axis=1) if len(ks) > 1 else np.zeros_like(s_a)
+        # agents going the ego's way (leaders, mergers); crossing and oncoming ones are left to the
+        # exact 2-D check, which the interval's box-extent approximation overstates for them
+        aligned = np.abs(dh) < cfg.aligned_angle_rad
+        counts = on & ahead & not_passed & aligned
+        hard = np.where(counts, s_lo - cfg.gap_m, np.inf).min(axis=0)  # (S,)
+        follow = s_lo - cfg.gap_m - cfg.headway_s * np.maximum(v_along, 0.0)
+        soft = np.where(counts, follow, np.inf).min(axis=0)
+        # each sample bounds the steps up to it; monotone: behind x at t -> behind x before t
+        idx = np.clip(np.searchsorted(ks, np.arange(steps)), 0, len(ks) - 1)
+        out = []
+        for cap in (hard, soft):
+            out.append(np.minimum.accumulate(cap[::-1])[::-1][idx])
+        return out[0], out[1]
+
+    def _red_light_bound(
+        self, rp: RoutePath, s_ego: float, speed: float, planner_input: PlannerInput, ego_len: float
+    ) -> float:
+        """Arc length the ego's centre must stay behind for a red light it can still stop at."""
+        if not self.config.respect_red_lights:
+            return np.inf
+        stops = red_light_stops(rp, s_ego, speed, planner_input, ego_len)
+        reachable = stops - s_ego >= speed * speed / (2.0 * self.config.stop_decel)
+        return float(np.min(stops[reachable])) if reachable.any() else np.inf
+
+    # -- main -------------------------------------------------------------------------------------
+    def compute_trajectory(self, planner_input: PlannerInput) -> Trajectory:
+        if self._init is None:
+            raise RuntimeError("int2planner_hybrid: compute_trajectory() before initialize()")
+        cfg = self.config
+        out = self.model.infer(planner_input)
+        self.last_outputs = out
+        pose, speed, _ = ego_kinematics(planner_input)
+        h, e = planner_input.history, planner_input.ego_index
+        ego_len, ego_wid = float(h.length[e]), float(h.width[e])
+        rp = self._pdm.reference_line(pose, speed)
+        centre = rp.path
+        s_ego, d_ego = (float(x[0]) for x in centre.project(pose[:2]))
+        h_ref = float(centre.interpolate(np.array([s_ego]))[0, 2])
+        accel0 = _ego_accel(planner_input)
+        steps = out.plans.shape[1]
+        agents = self._agent_boxes(planner_input, out, steps)
+        red = self._red_light_bound(rp, s_ego, speed, planner_input, ego_len)
+        order = np.argsort(-out.plan_scores, kind="stable")[: cfg.candidates]
+        state = (centre, s_ego, d_ego, h_ref, speed, accel0, ego_len, ego_wid, red)
+        results = [
+            self._candidate(int(m), float(out.plan_scores[m]), out.plans[m], agents, pose, state)
+            for m in order
+        ]
+        ok = [k for k, r in enumerate(results) if r.collision_free and r.inside]
+        if ok:
+            choice = ok[0]
+        else:
+            latest = max(r.first_collision_s for r in results)
+            choice = next(k for k, r in enumerate(results) if r.first_collision_s == latest)
+        self.last_candidates, self.last_choice = results, choice
+        return Trajectory(results[choice].poses)
+
+    def _candidate(
+        self,
+        mode: int,
+        confidence: float,
+        plan_xy: np.ndarray,
+        agents: np.ndarray,
+        pose: np.ndarray,
+        state: tuple,
+    ) -> CandidateResult:
+        centre, s_ego, d_ego, h_ref, speed, accel0, ego_len, ego_wid, red = state
+        cfg = self.config
+        steps = len(plan_xy)
+        s_plan, d_plan = centre.project(plan_xy)
+        target_s = np.maximum.accumulate(np.maximum(s_plan, s_ego))  # forwards only
+        limit = cfg.lateral_limit_m
+        hard, soft = self._interval_bound(
+            centre, s_ego, target_s, np.clip(d_plan, -limit, limit), agents, ego_len, ego_wid
+        )
+        ub = np.minimum(hard, red)
+        target_s = np.maximum(np.minimum(target_s, soft), s_ego)
+        v_lat0 = speed * np.sin(wrap_angle(pose[2] - h_ref))
+        agent_corners = _boxes_corners(agents) if len(agents) else None  # (K, T, 4, 2)
+        overlapping_now = np.zeros(len(agents), bool)
+        if agent_corners is not None:
+            now = np.array([[pose[0], pose[1], pose[2], 0.5 * ego_len, 0.5 * ego_wid]])
+            overlapping_now = boxes_overlap(_boxes_corners(now)[0][None], agent_corners[:, 0])
+        first_hit, inside, it = np.inf, True, 0
+        poses = np.zeros((steps, 3))
+        s = target_s
+        for it in range(1, cfg.max_iterations + 1):
+            s = fit_profile(target_s, s_ego, speed, accel0, cfg.accel_weight, cfg.jerk_weight, s_ego, ub)
+            s = np.minimum(np.maximum.accumulate(s), np.maximum(ub, s_ego))
+            d = self._lateral(d_plan, d_ego, v_lat0, limit, s, s_ego)
+            poses = _poses_on(centre, s, d)
+            ego = np.empty((steps, 5))
+            ego[:, :3], ego[:, 3], ego[:, 4] = poses, 0.5 * ego_len, 0.5 * ego_wid
+            inside = bool(self._pdm.outside_drivable_m(ego[None])[0] < cfg.drivable_tolerance_m)
+            first_hit, k_hit = self._first_collision(
+                ego, s, s_ego, agents, agent_corners, overlapping_now, ego_len
+            )
+            if np.isfinite(first_hit):
+                ub[k_hit:] = np.minimum(ub[k_hit:], max(s[k_hit] - cfg.backoff_m * it, s_ego))
+                ub = np.minimum.accumulate(ub[::-1])[::-1]
+            if not inside and limit > 0.05:
+                limit *= 0.5
+            elif not inside:
+                limit = 0.0
+            if np.isinf(first_hit) and (inside or limit == 0.0):
+                break
+        capped = np.isfinite(ub) & (s >= ub - 0.05)  # held at a bound
+        return CandidateResult(
+            poses=poses,
+            mode=mode,
+            confidence=confidence,
+            collision_free=bool(np.isinf(first_hit)),
+            inside=inside,
+            first_collision_s=float(first_hit),
+            iterations=it,
+            capped=capped,
+        )
+
+    def _lateral(
+        self, d_plan: np.ndarray, d0: float, v0: float, limit: float, s: np.ndarray, s_ego: float
+    ) -> np.ndarray:
+        """(T,) lateral offsets: the plan's, clipped to ``limit``, fitted smooth from the present
+        ``d0`` (rate ``v0``), then moved by at most ``max_lateral_slope`` per metre of progress."""
+        cfg = self.config
+        target = np.clip(d_plan, -limit, limit)
+        d = fit_profile(target, d0, v0, 0.0, cfg.lateral_accel_weight, cfg.lateral_jerk_weight)
+        bound = max(limit, abs(d0))  # the fit may overshoot the limit; an ego outside it comes back
+        d = np.clip(d, -bound, bound)
+        out = np.empty_like(d)
+        prev, s_prev = d0, s_ego
+        for k in range(len(d)):
+            step = cfg.max_lateral_slope * max(s[k] - s_prev, 0.0)
+            prev = float(np.clip(d[k], prev - step, prev + step))
+            out[k], s_prev = prev, s[k]
+        return out
+
+    def _first_collision(
+        self,
+        ego: np.ndarray,
+        s: np.ndarray,
+        s_ego: float,
+        agents: np.ndarray,
+        agent_corners: np.ndarray | None,
+        overlapping_now: np.ndarray,
+        ego_len: float,
+    ) -> tuple[float, int]:
+        """Time [s] and step of the ego's first collision with a predicted box it is responsible
+        for: the agent not behind it (angle from its rear axle <= 150 deg, as the metrics' at-fault
+        rule), the ego moving, the agent not overlapping it now. (inf, -1) if none."""
+        if agent_corners is None:
+            return np.inf, -1
+        hit = boxes_overlap(_boxes_corners(ego)[None], agent_corners)  # (K, T)
+        hit &= ~overlapping_now[:, None]
+        moving = np.diff(np.concatenate([[s_ego], s])) > 0.005
+        hit &= moving[None]
+        if not hit.any():
+            return np.inf, -1
+        axle = ego[:, :2] - REAR_AXLE_TO_CENTER_FRACTION * ego_len * np.stack(
+            [np.cos(ego[:, 2]), np.sin(ego[:, 2])], axis=-1
+        )
+        ang = relative_angle(axle[None], ego[None, :, 2], agents[..., :2])  # (K, T)
+        hit &= ang <= BEHIND_ANGLE_RAD
+        if not hit.any():
+            return np.inf, -1
+        k = int(np.argmax(hit.any(axis=0)))
+        return (k + 1) * DT_S, k
+
+
+def _poses_on(centre: Path, s: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(T, 3) poses at arc lengths ``s`` (T,) and lateral offsets ``d`` (T,) [m, left positive] of
+    ``centre``; headings: the path's plus the angle of the lateral change over the progress."""
+    ref = centre.interpolate(s)
+    normal = np.stack([-np.sin(ref[:, 2]), np.cos(ref[:, 2])], axis=1)
+    xy = ref[:, :2] + d[:, None] * normal
+    ds = np.diff(np.concatenate([[s[0]], s]))
+    dd = np.diff(np.concatenate([[d[0]], d]))
+    slope = np.where(ds > 0.02, np.arctan2(dd, np.maximum(ds, 1e-9)), 0.0)
+    return np.concatenate([xy, wrap_angle(ref[:, 2] + slope)[:, None]], axis=1)
+
+
+def _ego_accel(planner_input: PlannerInput) -> float:
+    """The ego's acceleration over the last step [m/s^2] (0 without one)."""
+    hist, e, t = planner_input.history, planner_input.ego_index, planner_input.present
+    if t < 1 or not hist.valid[e, t - 1]:
+        return 0.0
+    v = np.hypot(hist.states[e, t - 1 :, AgentState.VX], hist.states[e, t - 1 :, AgentState.VY])
+    return float((v[1] - v[0]) / DT_S)
