@@ -134,7 +134,9 @@ def test_stops_behind_a_car_the_model_predicts_stopped():
     model = ScriptedModel(_line_plan(16.0, 8.0), predictions=pred, pred_scores=[[1.0]], agents=[1])
     p, traj = _run(sc, model)
     contact = lead_x - CAR_L / 2 - EGO_L / 2  # ego centre where its front touches the lead
-    assert contact - 2.0 - 3.0 < traj.xy[-1, 0] <= contact - 2.0 + 1e-6  # the 2 m gap kept
+    # aims 2 m short (gap_m, a soft target), never closer than 0.5 m (hard_gap_m, a bound)
+    assert contact - 2.0 - 1.0 < traj.xy[-1, 0] < contact - 2.0 + 1.0
+    assert traj.xy[:, 0].max() <= contact - 0.5 + 1e-6
     lead = box_corners(np.array([lead_x, 0.0]), np.array(0.0), CAR_L, 1.9)
     ego = box_corners(traj.xy, traj.heading, EGO_L, 1.9)
     assert not boxes_overlap(ego, lead[None]).any()
@@ -163,20 +165,21 @@ def test_unlikely_predicted_modes_are_not_obstacles():
     model = ScriptedModel(_line_plan(16.0, 8.0), predictions=pred, pred_scores=[[0.95, 0.05]], agents=[1])
     _, traj = _run(sc, model)
     assert traj.xy[-1, 0] > 75.0
-    # the same mode at 0.5 counts: the ego keeps 2 m to the cut-in car's box (rotated 30 deg, so it
+    # the same mode at 0.5 counts: the ego aims 2 m short of the cut-in car's box (rotated 30 deg, so it
     # reaches 4.5 / 2 cos 30 + 1.9 / 2 sin 30 = 2.42 m back from its centre along the lane)
     model.pred_scores = np.array([[0.5, 0.5]])
     _, traj = _run(sc, model)
     reach = CAR_L / 2 * np.cos(np.pi / 6) + 1.9 / 2 * np.sin(np.pi / 6)
     stop = 50.0 - reach - EGO_L / 2 - 2.0
-    assert stop - 3.0 < traj.xy[-1, 0] <= stop + 0.05
+    assert stop - 1.0 < traj.xy[-1, 0] < stop + 1.0 and traj.xy[:, 0].max() <= stop + 1.5 + 0.05
 
 
 def test_agents_the_model_did_not_predict_move_at_constant_velocity():
     # no predictions at all: the stopped car ahead is an obstacle at its present position
     sc = scenario(straight(0.0, 0.0, 8.0), others=[_stopped(50.0)])
     _, traj = _run(sc, ScriptedModel(_line_plan(16.0, 8.0)))
-    assert traj.xy[-1, 0] <= 50.0 - CAR_L / 2 - EGO_L / 2 - 2.0 + 1e-6
+    contact = 50.0 - CAR_L / 2 - EGO_L / 2
+    assert contact - 3.0 < traj.xy[-1, 0] < contact - 1.0 and traj.xy[:, 0].max() <= contact - 0.5 + 1e-6
 
 
 @pytest.mark.parametrize(
@@ -222,3 +225,19 @@ def test_hybrid_with_the_bundled_model_drives_a_sumo_scenario(tmp_path):
     r = json.loads(out.read_text())
     assert r["failed"] == [] and r["per_scenario"][0]["steps"] == 40
     assert r["metrics"]["no_ego_at_fault_collisions"] == 1.0
+
+
+def test_a_standing_egos_wait_then_go_plan_drives_off_now():
+    # the logged drivers' start-up delay, learned: stand for 1.5 s, then accelerate at 1.5 m/s^2
+    sc = scenario(straight(16.0, 0.0, 0.0))  # standing at x = 16 m
+    t = (np.arange(T) + 1) * 0.1
+    go = np.maximum(t - 1.5, 0.0)
+    plan = np.stack([16.0 + 0.75 * go**2, np.zeros(T)], axis=1)[None]
+    _, traj = _run(sc, ScriptedModel(plan))
+    assert traj.xy[9, 0] - 16.0 > 0.3  # moving within the first second (the plan: 0 m)
+    # shifted by 1.8 s (the plan has moved 0.1 m at 1.9 s = step 18): at step 61 (6.2 s) it is about
+    # where the plan is at its last step (8.0 s), 0.75 x 6.5^2 = 31.7 m
+    assert abs((traj.xy[61, 0] - 16.0) - 0.75 * 6.5**2) < 1.0
+    off = HybridConfig(remove_start_delay=False)
+    _, kept = _run(sc, ScriptedModel(plan), off)
+    assert kept.xy[9, 0] - 16.0 < 0.1

@@ -18,9 +18,10 @@ through iterative optimization based on these constrains." The rest is our desig
    interval of reference arc length where the ego's box would overlap theirs. Unless the learned
    plan is past that interval when the agent enters the ego's corridor (it goes first), the
    ego must stay
-   ``gap_m`` behind it (and ``headway_s`` x the agent's speed along the path, as a cap on the
-   fit's target, so a follower that is too close falls back smoothly): an upper bound
-   ``ub(t)`` on ``s(t)``, kept monotone. Red-light stop lines the ego can still stop at bound it too;
+   ``hard_gap_m`` behind it (an upper bound ``ub(t)`` on ``s(t)``, kept monotone), and the fit's
+   target ``gap_m`` + ``headway_s`` x the agent's speed along the path (a soft cap, so that a
+   follower that is too close falls back smoothly instead of braking at once). Red-light stop
+   lines the ego can still stop at bound it too;
 4. **longitudinal optimisation**: ``s(t)`` fitted to ``s*(t)`` by bounded linear least squares
    (an active-set quadratic program) with acceleration and jerk penalties, from the present speed
    and acceleration, within ``[s_ego, ub(t)]``;
@@ -29,6 +30,10 @@ through iterative optimization based on these constrains." The rest is our desig
    collision at step k caps ``s`` from step k on further behind where it collided; a corner
    outside the drivable area (the metric's geometry) halves the lateral limit. At most
    ``max_iterations`` rounds.
+
+A standing ego's plan that waits before it drives off is first shifted to drive off now
+(``remove_start_delay``: the learned plans copy the logged drivers' start-up delay, which,
+replanned every 0.1 s, never ends; measured in docs/closed_loop.md).
 
 The most confident candidate that ends free of predicted collisions and inside the drivable area
 is returned; if there is none, the one whose first predicted collision is latest. The model's plan
@@ -74,12 +79,20 @@ class HybridConfig:
     accel_weight: float = 1.0  # longitudinal fit: acceleration penalty [1/(m/s^2)^2 per m^2]
     jerk_weight: float = 0.3  # and jerk penalty [1/(m/s^3)^2 per m^2]
     min_prediction_score: float = 0.15  # agent modes below this confidence are not checked
-    gap_m: float = 2.0  # kept to a predicted agent ahead, bumper to bumper, standing
+    gap_m: float = 2.0  # the fit's target keeps this to a predicted agent ahead, bumper to bumper
+    hard_gap_m: float = 0.5  # and the ego never comes closer than this (a hard bound)
     headway_s: float = 1.0  # plus this times the agent's speed along the path (soft)
     corridor_margin_m: float = 0.3  # lateral margin of the ego's swept corridor
     aligned_angle_rad: float = float(np.deg2rad(60.0))  # agents this close to the path's heading are followed
     respect_red_lights: bool = True
     stop_decel: float = 4.0  # a red light is obeyed where the ego can stop at this deceleration
+    # a standing ego's plan that waits and then drives off starts driving now (the learned plans
+    # copy the logged drivers' start-up delay, which replanned every 0.1 s never ends:
+    # docs/closed_loop.md); the checks above still hold it where something is in the way
+    remove_start_delay: bool = True
+    start_speed: float = 0.5  # below this present speed the ego stands
+    start_move_m: float = 0.1  # the plan drives off where it has moved this far
+    start_min_go_m: float = 2.0  # and only plans that move this far within their horizon
     max_iterations: int = 5
     backoff_m: float = 1.5  # a 2-D collision at step k caps s at (s_k - backoff x round) from k on
     drivable_tolerance_m: float = 0.2  # corners this far outside the drivable area fail a candidate
@@ -98,7 +111,7 @@ class CandidateResult:
     """One post-processed mode: ``poses`` (T, 3), the model's ``mode`` and ``confidence``, whether
     it ended ``collision_free`` (against the predictions) and ``inside`` the drivable area, the time
     of its first predicted collision [s] (inf if none), ``iterations`` used, ``capped`` (T,) bool:
-    steps where a bound (obstacle or red light) held ``s`` below the plan's."""
+    steps where a constraint (an agent ahead or a red light) held ``s`` back."""
 
     poses: np.ndarray
     mode: int
@@ -201,15 +214,19 @@ def _boxes_corners(boxes: np.ndarray) -> np.ndarray:
     return box_corners(boxes[..., :2], boxes[..., 2], 2.0 * boxes[..., 3], 2.0 * boxes[..., 4])
 
 
-def _headings_along(xy: np.ndarray, heading0: np.ndarray, min_step_m: float = 0.05) -> np.ndarray:
-    """(N, T) headings of trajectories ``xy`` (N, T, 2) that start 0.1 s after the present (present
-    positions prepended by the caller as column 0 of ``xy``): the direction of each step where it
-    moves ``min_step_m`` or more, else the last such direction (from ``heading0`` (N,))."""
-    d = np.diff(xy, axis=1)  # (N, T - 1, 2)
-    moving = np.linalg.norm(d, axis=-1) >= min_step_m
+def _headings_along(
+    xy: np.ndarray, heading0: np.ndarray, baseline_steps: int = 5, min_move_m: float = 0.5
+) -> np.ndarray:
+    """(N, T - 1) headings of trajectories ``xy`` (N, T, 2) whose column 0 is the present: at
+    each step the direction of the displacement over the last ``baseline_steps`` (0.5 s) where
+    that is ``min_move_m`` or more, else the last such direction (from ``heading0`` (N,)).
+    Predicted points jitter by centimetres, so one-step directions of a slow or standing agent
+    would be random (and a random heading inflates its box's extent across the ego's path)."""
+    back = np.maximum(np.arange(xy.shape[1]) - baseline_steps, 0)
+    d = xy - xy[:, back]  # (N, T, 2)
+    moving = np.linalg.norm(d, axis=-1) >= min_move_m
     raw = np.arctan2(d[..., 1], d[..., 0])
-    raw = np.concatenate([heading0[:, None], raw], axis=1)
-    moving = np.concatenate([np.ones((len(xy), 1), bool), moving], axis=1)
+    raw[:, 0], moving[:, 0] = heading0, True
     idx = np.where(moving, np.arange(raw.shape[1])[None], 0)
     idx = np.maximum.accumulate(idx, axis=1)
     return np.take_along_axis(raw, idx, axis=1)[:, 1:]
@@ -296,10 +313,10 @@ class Int2PlannerHybrid(Planner):
     ) -> tuple[np.ndarray, np.ndarray]:
         """Bounds (T,) on the ego's arc length from the agents' intervals on the reference line
         (module docstring, step 3), inf where nothing bounds it, both monotone non-decreasing:
-        the hard one keeps ``gap_m`` to the interval; the soft one also the headway (``headway_s``
-        x the agent's speed along the path), and only caps the fit's target (a follower that is too close
-        falls back smoothly, it does not brake at once). ``target_d`` (T,): the plan's lateral
-        offsets, where the ego's box is centred across the reference."""
+        the hard one keeps ``hard_gap_m`` to the interval; the soft one ``gap_m`` and the headway
+        (``headway_s`` x the agent's speed along the path), and only caps the fit's target (a
+        follower that is too close falls back smoothly, it does not brake at once).
+        ``target_d`` (T,): the plan's lateral offsets, where the ego's box is centred across."""
         cfg = self.config
         steps = len(target_s)
         ub = np.full(steps, np.inf)
@@ -319,18 +336,19 @@ class Int2PlannerHybrid(Planner):
         s_lo = s_a - lon_ext - 0.5 * ego_len
         s_hi = s_a + lon_ext + 0.5 * ego_len
         ahead = s_lo > s_ego  # an interval that holds the ego now is not its to avoid by braking
+        # agents going the ego's way (leaders, mergers); crossing and oncoming ones are left to the
+        # exact 2-D check, which the interval's box-extent approximation overstates for them
+        aligned = np.abs(dh) < cfg.aligned_angle_rad
+        enters = on & ahead & aligned
         # the learned plan goes first when it is past the interval by the time the agent enters
         # the corridor; otherwise the ego yields to it for as long as it is there
-        first = np.argmax(on & ahead, axis=1)  # (K,) first sample in the corridor
+        first = np.argmax(enters, axis=1)  # (K,) first sample in the corridor
         rows = np.arange(len(b))
         not_passed = (target_s[ks][first] <= s_hi[rows, first])[:, None]
         # the agent's own speed along the path: a follower's distance at steady state
         v_along = np.gradient(s_a, ks * DT_S, axis=1) if len(ks) > 1 else np.zeros_like(s_a)
-        # agents going the ego's way (leaders, mergers); crossing and oncoming ones are left to the
-        # exact 2-D check, which the interval's box-extent approximation overstates for them
-        aligned = np.abs(dh) < cfg.aligned_angle_rad
-        counts = on & ahead & not_passed & aligned
-        hard = np.where(counts, s_lo - cfg.gap_m, np.inf).min(axis=0)  # (S,)
+        counts = enters & not_passed
+        hard = np.where(counts, s_lo - cfg.hard_gap_m, np.inf).min(axis=0)  # (S,)
         follow = s_lo - cfg.gap_m - cfg.headway_s * np.maximum(v_along, 0.0)
         soft = np.where(counts, follow, np.inf).min(axis=0)
         # each sample bounds the steps up to it; monotone: behind x at t -> behind x before t
@@ -402,6 +420,9 @@ class Int2PlannerHybrid(Planner):
             centre, s_ego, target_s, np.clip(d_plan, -limit, limit), agents, ego_len, ego_wid
         )
         ub = np.minimum(hard, red)
+        if cfg.remove_start_delay and speed < cfg.start_speed:
+            target_s = _without_start_delay(target_s, s_ego, cfg.start_move_m, cfg.start_min_go_m)
+        learned_s = target_s
         target_s = np.maximum(np.minimum(target_s, soft), s_ego)
         v_lat0 = speed * np.sin(wrap_angle(pose[2] - h_ref))
         agent_corners = _boxes_corners(agents) if len(agents) else None  # (K, T, 4, 2)
@@ -432,7 +453,8 @@ class Int2PlannerHybrid(Planner):
                 limit = 0.0
             if np.isinf(first_hit) and (inside or limit == 0.0):
                 break
-        capped = np.isfinite(ub) & (s >= ub - 0.05)  # held at a bound
+        # held back by a constraint: at a bound, or the target capped below the learned plan's
+        capped = (np.isfinite(ub) & (s >= ub - 0.05)) | (target_s < learned_s - 0.05)
         return CandidateResult(
             poses=poses,
             mode=mode,
@@ -492,6 +514,20 @@ class Int2PlannerHybrid(Planner):
             return np.inf, -1
         k = int(np.argmax(hit.any(axis=0)))
         return (k + 1) * DT_S, k
+
+
+def _without_start_delay(target_s: np.ndarray, s_ego: float, move_m: float, min_go_m: float) -> np.ndarray:
+    """(T,) ``target_s`` with its initial wait cut: shifted earlier so that it drives off at the
+    first step, continued at its final speed past its end. Unchanged when it never moves
+    ``min_go_m``, or moves ``move_m`` within its first step already."""
+    moved = target_s - s_ego
+    if moved[-1] < min_go_m or moved[0] >= move_m:
+        return target_s
+    go = int(np.argmax(moved >= move_m))  # the step at which the plan has driven off
+    v_end = (target_s[-1] - target_s[-2]) if len(target_s) > 1 else 0.0
+    tail = target_s[-1] + v_end * (np.arange(go) + 1)
+    shifted = np.concatenate([target_s[go:], tail])
+    return np.maximum(shifted, s_ego)
 
 
 def _poses_on(centre: Path, s: np.ndarray, d: np.ndarray) -> np.ndarray:
