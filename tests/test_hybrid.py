@@ -241,3 +241,25 @@ def test_a_standing_egos_wait_then_go_plan_drives_off_now():
     off = HybridConfig(remove_start_delay=False)
     _, kept = _run(sc, ScriptedModel(plan), off)
     assert kept.xy[9, 0] - 16.0 < 0.1
+
+
+@pytest.mark.parametrize(("p_cross", "yields"), [(0.22, False), (0.5, True)])
+def test_a_crossing_agent_counts_by_the_likelihood_of_its_colliding_modes(p_cross, yields):
+    # a car standing at (50, -10), heading north across the ego's lane. Likely mode: it stays;
+    # the other: it drives into the ego's lane within 2 s and stops there (at x = 50, y = 0)
+    crosser = straight(50.0, -10.0, 0.0)
+    crosser[:, 2] = np.pi / 2  # heading north
+    sc = scenario(straight(0.0, 0.0, 8.0), others=[(crosser, AgentType.CAR, CAR_L, 1.9)])
+    pred = np.zeros((1, 2, T, 2))
+    pred[..., 0] = 50.0
+    pred[:, 0, :, 1] = -10.0
+    pred[:, 1, :, 1] = -10.0 + 10.0 * np.minimum((np.arange(T) + 1) / 20.0, 1.0)
+    model = ScriptedModel(
+        _line_plan(16.0, 8.0), predictions=pred, pred_scores=[[1.0 - p_cross, p_cross]], agents=[1]
+    )
+    p, traj = _run(sc, model)
+    side = 50.0 - 1.9 / 2 - EGO_L / 2  # ego centre where its front touches the crosser's side
+    if yields:
+        assert traj.xy[:, 0].max() < side and p.last_candidates[p.last_choice].collision_free
+    else:  # 0.22 < collision_mass (0.3): the learned plan is kept
+        np.testing.assert_allclose(traj.xy[-1, 0], 16.0 + 64.0, atol=0.5)

@@ -15,21 +15,23 @@ through iterative optimization based on these constrains." The rest is our desig
 3. **collision detection against the model's own predictions** (not the logged future): every
    predicted mode of an agent with confidence >= ``min_prediction_score`` (the most likely one
    always), and agents the model did not predict at constant velocity, give at each time the
-   interval of reference arc length where the ego's box would overlap theirs. Unless the learned
-   plan is past that interval when the agent enters the ego's corridor (it goes first), the
-   ego must stay
-   ``hard_gap_m`` behind it (an upper bound ``ub(t)`` on ``s(t)``, kept monotone), and the fit's
-   target ``gap_m`` + ``headway_s`` x the agent's speed along the path (a soft cap, so that a
-   follower that is too close falls back smoothly instead of braking at once). Red-light stop
-   lines the ego can still stop at bound it too;
+   interval of reference arc length where the ego's box would overlap theirs. An agent that
+   enters the ego's corridor going its way (within ``aligned_angle_rad`` of the path: a leader or
+   a merger) bounds it, unless the learned plan is past that interval by then (it goes first):
+   the ego stays ``hard_gap_m`` behind it (an upper bound ``ub(t)`` on ``s(t)``, kept monotone),
+   and the fit's target ``gap_m`` + ``headway_s`` x the agent's speed along the path (a soft cap,
+   so that a follower that is too close falls back smoothly instead of braking at once).
+   Crossing and oncoming agents are left to the exact check of step 5. Red-light stop lines the
+   ego can still stop at bound it too;
 4. **longitudinal optimisation**: ``s(t)`` fitted to ``s*(t)`` by bounded linear least squares
    (an active-set quadratic program) with acceleration and jerk penalties, from the present speed
    and acceleration, within ``[s_ego, ub(t)]``;
 5. **check and iterate**: the trajectory's boxes are tested against the predicted boxes in 2-D at
-   every 0.1 s (agents behind the ego and those overlapping it now are not its to avoid); a
-   collision at step k caps ``s`` from step k on further behind where it collided; a corner
-   outside the drivable area (the metric's geometry) halves the lateral limit. At most
-   ``max_iterations`` rounds.
+   every 0.1 s, every mode of confidence >= ``mode_floor``; an agent counts where its modes that
+   hit the ego are together ``collision_mass`` likely (agents behind the ego and those
+   overlapping it now are not its to avoid); a collision at step k caps ``s`` from step k on
+   further behind where it collided; a corner outside the drivable area (the metric's geometry)
+   halves the lateral limit. At most ``max_iterations`` rounds.
 
 A standing ego's plan that waits before it drives off is first shifted to drive off now
 (``remove_start_delay``: the learned plans copy the logged drivers' start-up delay, which,
@@ -78,7 +80,9 @@ class HybridConfig:
     max_lateral_slope: float = 0.25  # lateral change per metre of progress
     accel_weight: float = 1.0  # longitudinal fit: acceleration penalty [1/(m/s^2)^2 per m^2]
     jerk_weight: float = 0.3  # and jerk penalty [1/(m/s^3)^2 per m^2]
-    min_prediction_score: float = 0.15  # agent modes below this confidence are not checked
+    min_prediction_score: float = 0.3  # agent modes this likely bound the ego along the reference
+    mode_floor: float = 0.05  # modes below this are ignored (each agent's most likely one never)
+    collision_mass: float = 0.3  # an agent's modes that hit the ego must be this likely together
     gap_m: float = 2.0  # the fit's target keeps this to a predicted agent ahead, bumper to bumper
     hard_gap_m: float = 0.5  # and the ego never comes closer than this (a hard bound)
     headway_s: float = 1.0  # plus this times the agent's speed along the path (soft)
@@ -104,6 +108,20 @@ class HybridConfig:
             raise ValueError("HybridConfig: candidates, max_iterations and st_every_steps must be >= 1")
         if self.lateral_limit_m < 0 or self.gap_m < 0 or self.headway_s < 0:
             raise ValueError("HybridConfig: lateral_limit_m, gap_m and headway_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class AgentModes:
+    """The other agents' futures the post-processing checks, one row per agent mode:
+    ``boxes`` (K, T, 5) x, y, heading, half length, half width [m, rad] at 0.1 s steps from 0.1 s;
+    ``owner`` (K,) the agent's row in the history; ``prob`` (K,) the mode's confidence;
+    ``in_interval`` (K,) bool: likely enough (``min_prediction_score``) to bound the ego along
+    the reference line."""
+
+    boxes: np.ndarray
+    owner: np.ndarray
+    prob: np.ndarray
+    in_interval: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -263,13 +281,16 @@ class Int2PlannerHybrid(Planner):
         return self.model.last_predictions()
 
     # -- agents -----------------------------------------------------------------------------------
-    def _agent_boxes(self, planner_input: PlannerInput, out: Int2PlannerOutputs, steps: int) -> np.ndarray:
-        """(K, steps, 5) boxes (x, y, heading, half length, half width) of the other agents over
-        the plan's steps: each predicted mode that counts (see the module docstring), and agents
-        the model did not predict at constant velocity from their present state."""
+    def _agent_boxes(self, planner_input: PlannerInput, out: Int2PlannerOutputs, steps: int) -> AgentModes:
+        """The other agents over the plan's steps: every predicted mode of confidence >=
+        ``mode_floor`` (and each agent's most likely one), and agents the model did not predict
+        at constant velocity from their present state (confidence 1)."""
         h, t, e = planner_input.history, planner_input.present, planner_input.ego_index
         cfg = self.config
         rows: list[np.ndarray] = []
+        probs: list[np.ndarray] = []
+        in_interval: list[np.ndarray] = []
+        owners: list[np.ndarray] = []
         predicted = np.zeros(h.num_agents, bool)
         if out.predictions is not None and out.prediction_scores is not None and len(out.prediction_agents):
             preds = out.predictions[:, :, :steps]  # (A, M, T, 2)
@@ -277,9 +298,13 @@ class Int2PlannerHybrid(Planner):
                 pad = np.repeat(preds[:, :, -1:], steps - preds.shape[2], axis=2)
                 preds = np.concatenate([preds, pad], axis=2)
             scores = out.prediction_scores
-            keep = (scores >= cfg.min_prediction_score) | (scores == scores.max(axis=1, keepdims=True))
-            a_idx, m_idx = np.nonzero(keep)
-            agents = out.prediction_agents[a_idx]
+            top = scores == scores.max(axis=1, keepdims=True)
+            a_idx, m_idx = np.nonzero((scores >= cfg.mode_floor) | top)
+            probs.append(scores[a_idx, m_idx])
+            in_interval.append((scores[a_idx, m_idx] >= cfg.min_prediction_score) | top[a_idx, m_idx])
+            agents_of = out.prediction_agents[a_idx]
+            owners.append(agents_of)
+            agents = agents_of
             predicted[out.prediction_agents] = True
             st = h.states[agents, t]
             xy = np.concatenate([st[:, None, AgentState.X : AgentState.Y + 1], preds[a_idx, m_idx]], axis=1)
@@ -298,7 +323,14 @@ class Int2PlannerHybrid(Planner):
             b[..., 2] = st[:, None, AgentState.HEADING]
             b[..., 3], b[..., 4] = 0.5 * h.length[cv, None], 0.5 * h.width[cv, None]
             rows.append(b)
-        return np.concatenate(rows) if rows else np.zeros((0, steps, 5))
+            probs.append(np.ones(len(cv)))
+            in_interval.append(np.ones(len(cv), bool))
+            owners.append(cv)
+        if not rows:
+            return AgentModes(np.zeros((0, steps, 5)), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool))
+        return AgentModes(
+            np.concatenate(rows), np.concatenate(owners), np.concatenate(probs), np.concatenate(in_interval)
+        )
 
     # -- constraints ------------------------------------------------------------------------------
     def _interval_bound(
@@ -406,7 +438,7 @@ class Int2PlannerHybrid(Planner):
         mode: int,
         confidence: float,
         plan_xy: np.ndarray,
-        agents: np.ndarray,
+        modes: AgentModes,
         pose: np.ndarray,
         state: tuple,
     ) -> CandidateResult:
@@ -417,8 +449,15 @@ class Int2PlannerHybrid(Planner):
         target_s = np.maximum.accumulate(np.maximum(s_plan, s_ego))  # forwards only
         limit = cfg.lateral_limit_m
         hard, soft = self._interval_bound(
-            centre, s_ego, target_s, np.clip(d_plan, -limit, limit), agents, ego_len, ego_wid
+            centre,
+            s_ego,
+            target_s,
+            np.clip(d_plan, -limit, limit),
+            modes.boxes[modes.in_interval],
+            ego_len,
+            ego_wid,
         )
+        agents = modes.boxes
         ub = np.minimum(hard, red)
         if cfg.remove_start_delay and speed < cfg.start_speed:
             target_s = _without_start_delay(target_s, s_ego, cfg.start_move_m, cfg.start_min_go_m)
@@ -442,7 +481,7 @@ class Int2PlannerHybrid(Planner):
             ego[:, :3], ego[:, 3], ego[:, 4] = poses, 0.5 * ego_len, 0.5 * ego_wid
             inside = bool(self._pdm.outside_drivable_m(ego[None])[0] < cfg.drivable_tolerance_m)
             first_hit, k_hit = self._first_collision(
-                ego, s, s_ego, agents, agent_corners, overlapping_now, ego_len
+                ego, s, s_ego, modes, agent_corners, overlapping_now, ego_len
             )
             if np.isfinite(first_hit):
                 ub[k_hit:] = np.minimum(ub[k_hit:], max(s[k_hit] - cfg.backoff_m * it, s_ego))
@@ -489,14 +528,17 @@ class Int2PlannerHybrid(Planner):
         ego: np.ndarray,
         s: np.ndarray,
         s_ego: float,
-        agents: np.ndarray,
+        modes: AgentModes,
         agent_corners: np.ndarray | None,
         overlapping_now: np.ndarray,
         ego_len: float,
     ) -> tuple[float, int]:
         """Time [s] and step of the ego's first collision with a predicted box it is responsible
         for: the agent not behind it (angle from its rear axle <= 150 deg, as the metrics' at-fault
-        rule), the ego moving, the agent not overlapping it now. (inf, -1) if none."""
+        rule), the ego moving, the agent not overlapping it now, and the agent's modes that hit
+        the ego together at least ``collision_mass`` likely (one of six modes of 0.2 that turns
+        across the ego's path while the others yield is not a collision). (inf, -1) if none."""
+        agents = modes.boxes
         if agent_corners is None:
             return np.inf, -1
         hit = boxes_overlap(_boxes_corners(ego)[None], agent_corners)  # (K, T)
@@ -510,6 +552,12 @@ class Int2PlannerHybrid(Planner):
         )
         ang = relative_angle(axle[None], ego[None, :, 2], agents[..., :2])  # (K, T)
         hit &= ang <= BEHIND_ANGLE_RAD
+        hits = hit.any(axis=1)
+        if not hits.any():
+            return np.inf, -1
+        mass = np.zeros(int(modes.owner.max()) + 1)
+        np.add.at(mass, modes.owner[hits], modes.prob[hits])
+        hit &= (mass[modes.owner] >= self.config.collision_mass - 1e-9)[:, None]
         if not hit.any():
             return np.inf, -1
         k = int(np.argmax(hit.any(axis=0)))
