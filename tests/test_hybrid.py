@@ -203,8 +203,9 @@ def test_the_most_confident_clean_candidate_wins():
     plans = np.concatenate([_line_plan(16.0, 8.0), _line_plan(16.0, 3.0)])  # fast (0.7), slow (0.3)
     model = ScriptedModel(plans, scores=[0.7, 0.3], predictions=pred, pred_scores=[[1.0]], agents=[1])
     p, _ = _run(sc, model, HybridConfig(candidates=2))
-    assert [c.mode for c in p.last_candidates] == [0, 1]  # by confidence
-    assert p.last_choice == 0 and p.last_candidates[0].collision_free  # made safe, still first
+    # by confidence; the first made safe is taken and the slower one is not even post-processed
+    assert [c.mode for c in p.last_candidates] == [0]
+    assert p.last_choice == 0 and p.last_candidates[0].collision_free
 
 
 def test_registry_builds_the_hybrid_on_the_bundled_checkpoint():

@@ -165,14 +165,28 @@ def _normal_equations(steps: int, dt: float, accel_weight: float, jerk_weight: f
 
 def bounded_quadratic(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """argmin 0.5 x^T h x - g^T x subject to lo <= x <= hi, for a positive definite ``h`` (T, T):
-    the primal active-set method (Nocedal & Wright, Algorithm 16.3) from the clipped
-    unconstrained solution. The bounds here are mostly a contiguous tail of upper bounds, so it
-    ends in a handful of small solves; equal to :func:`scipy.optimize.lsq_linear` on the same
-    problem (tests/test_hybrid.py) and far cheaper at T = 80."""
+    block principal pivoting (every variable on the wrong side of its bound or multiplier
+    swapped at once; a few small solves), and where that cycles the primal active-set method
+    (Nocedal & Wright, Algorithm 16.3) from the clipped result. Equal to
+    :func:`scipy.optimize.lsq_linear` on the same problem (tests/test_hybrid.py), and cheaper
+    (benchmarks/bench_hybrid.py)."""
     n = len(g)
-    x = np.clip(np.linalg.solve(h, g), lo, hi)
-    at_hi = x >= hi
-    at_lo = ~at_hi & (x <= lo)
+    x = np.linalg.solve(h, g)
+    at_hi, at_lo = x > hi, x < lo
+    pinned = hi - lo <= 1e-12
+    for _ in range(12):  # block principal pivoting: swap every wrong variable at once
+        x = _solve_fixed(h, g, lo, hi, at_hi, at_lo)
+        free = ~(at_hi | at_lo)
+        grad = h @ x - g
+        up, down = free & (x > hi + 1e-9), free & (x < lo - 1e-9)
+        release = ~pinned & ((at_hi & (grad > 1e-9)) | (at_lo & (grad < -1e-9)))
+        if not (up.any() or down.any() or release.any()):
+            return np.clip(x, lo, hi)  # optimal (KKT)
+        at_hi = (at_hi & ~release) | up
+        at_lo = (at_lo & ~release) | down
+    # no convergence (it can cycle): the primal active-set method from a feasible point
+    x = np.clip(x, lo, hi)  # a feasible start with its working set
+    at_hi, at_lo = at_hi & (x >= hi), at_lo & (x <= lo)
     for _ in range(10 * n):
         fixed = at_hi | at_lo
         free = ~fixed
@@ -200,6 +214,18 @@ def bounded_quadratic(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarr
             break
         at_hi[j] = at_lo[j] = False
     return np.clip(x, lo, hi)
+
+
+def _solve_fixed(
+    h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, at_hi: np.ndarray, at_lo: np.ndarray
+) -> np.ndarray:
+    """The minimiser with the variables ``at_hi`` / ``at_lo`` fixed at their bounds."""
+    fixed = at_hi | at_lo
+    free = ~fixed
+    x = np.where(at_hi, hi, np.where(at_lo, lo, 0.0))
+    if free.any():
+        x[free] = np.linalg.solve(h[np.ix_(free, free)], g[free] - h[np.ix_(free, fixed)] @ x[fixed])
+    return x
 
 
 def fit_profile(
@@ -420,10 +446,13 @@ class Int2PlannerHybrid(Planner):
         red = self._red_light_bound(rp, s_ego, speed, planner_input, ego_len)
         order = np.argsort(-out.plan_scores, kind="stable")[: cfg.candidates]
         state = (centre, s_ego, d_ego, h_ref, speed, accel0, ego_len, ego_wid, red)
-        results = [
-            self._candidate(int(m), float(out.plan_scores[m]), out.plans[m], agents, pose, state)
-            for m in order
-        ]
+        results: list[CandidateResult] = []
+        for m in order:  # by confidence; the first clean one is taken, so the rest need not be made
+            results.append(
+                self._candidate(int(m), float(out.plan_scores[m]), out.plans[m], agents, pose, state)
+            )
+            if results[-1].collision_free and results[-1].inside:
+                break
         ok = [k for k, r in enumerate(results) if r.collision_free and r.inside]
         if ok:
             choice = ok[0]

@@ -1,0 +1,133 @@
+"""The paper's Table 1 on our benchmark: OL, NR-CL, R-CL and Overall (their mean) on the val and
+hard splits, per planner (docs/results.md, "Table 1").
+
+    python scripts/table1.py --data runs/data/bench_mixed --val benchmarks/splits/val.json \
+        --hard benchmarks/splits/hard.json --out runs/table1 [--planners ...] [--workers 2] \
+        [--ray local] [--step-budget-s 1.0] [--splits val hard]
+
+- closed loop: one ``int2planner simulate`` per planner and mode over the union of the splits'
+  scenarios (the hard split is a subset of val, so each scenario is simulated once), results in
+  OUT/<planner>_<mode>.json. ``simulate`` resumes from its sidecar, so a killed run continues
+  where it stopped when the same command is run again; finished results are reused;
+- open loop: ``evaluate``'s OLS of each planner on each split's scenarios at their present,
+  OUT/<planner>_ol_<split>.json;
+- the table, in OUT/table1.md and OUT/table1.json: every score is a mean over all the split's
+  scenarios, failed ones (planner error, over budget, simulator crash) counted as 0, with the
+  number that failed beside it, and per network type.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from int2planner.metrics.evaluate import evaluate_planner
+from int2planner.planners.registry import make_planner
+from int2planner.simulation.splits import network_type, read_split
+from int2planner.store import Dataset
+
+PLANNERS = ("log_replay", "idm", "pdm_closed", "int2planner", "int2planner_hybrid")
+MODES = ("nonreactive", "reactive")
+
+
+def _simulate(args: argparse.Namespace, planner: str, mode: str, split: Path, out: Path) -> dict[str, Any]:
+    if not out.exists():
+        cmd = [sys.executable, "-m", "int2planner.cli", "simulate", "--data", str(args.data)]
+        cmd += ["--planner", planner, "--mode", mode, "--split", str(split), "--out", str(out), "--quiet"]
+        cmd += ["--step-budget-s", str(args.step_budget_s), "--threads", "1"]
+        cmd += ["--ray", args.ray] if args.ray else ["--workers", str(args.workers)]
+        t0 = time.perf_counter()
+        rc = subprocess.run(cmd).returncode
+        if rc not in (0, 1):  # 1: every scenario failed, the result is still written
+            raise SystemExit(f"table1: {' '.join(cmd)} exited {rc}")
+        print(f"{planner} {mode}: {time.perf_counter() - t0:.0f} s", flush=True)
+    return json.loads(out.read_text())
+
+
+def _open_loop(ds: Dataset, planner: str, ids: list[str], out: Path) -> float:
+    if not out.exists():
+        res = evaluate_planner((ds.get(i) for i in ids), make_planner(planner), planner, total=len(ids))
+        out.write_text(json.dumps(res, indent=1))
+    return float(json.loads(out.read_text())["ols"])
+
+
+def _closed_loop(result: dict[str, Any], ids: list[str]) -> tuple[float, int, dict[str, float]]:
+    """Mean score over ``ids`` (failed = 0), how many failed, and the mean per network type."""
+    score = {e["id"]: float(e["score"]) for e in result.get("per_scenario", [])}
+    failed = {e["id"] for e in result.get("failed", [])}
+    missing = [i for i in ids if i not in score and i not in failed]
+    if missing:
+        raise SystemExit(
+            f"table1: {len(missing)} scenarios of the split missing from a result, e.g. {missing[0]}"
+        )
+    vals = np.array([score.get(i, 0.0) for i in ids])
+    groups: dict[str, list[float]] = {}
+    for i, v in zip(ids, vals):
+        groups.setdefault(network_type(i), []).append(float(v))
+    return (
+        float(vals.mean()),
+        sum(i in failed for i in ids),
+        {k: float(np.mean(v)) for k, v in groups.items()},
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, required=True)
+    ap.add_argument("--val", type=Path, required=True)
+    ap.add_argument("--hard", type=Path, required=True)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--planners", nargs="+", default=list(PLANNERS))
+    ap.add_argument("--splits", nargs="+", default=["val", "hard"], choices=["val", "hard"])
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--ray", default=None)
+    ap.add_argument("--step-budget-s", type=float, default=1.0)
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    splits = {name: list(read_split(getattr(args, name))) for name in args.splits}
+    union = sorted({i for ids in splits.values() for i in ids})
+    union_file = args.out / "scenarios.json"
+    union_file.write_text(json.dumps({"kind": "union", "data": str(args.data), "scenarios": union}))
+    ds = Dataset(args.data)
+    t_start = time.perf_counter()
+    rows: dict[str, Any] = {}
+    for planner in args.planners:
+        cl = {
+            m: _simulate(args, planner, m, union_file, args.out / f"{planner}_{m}.json") for m in args.modes
+        }
+        rows[planner] = {}
+        for name, ids in splits.items():
+            row: dict[str, Any] = {"OL": _open_loop(ds, planner, ids, args.out / f"{planner}_ol_{name}.json")}
+            for m, key in (("nonreactive", "NR-CL"), ("reactive", "R-CL")):
+                if m in cl:
+                    row[key], row[f"{key} failed"], row[f"{key} by network"] = _closed_loop(cl[m], ids)
+            parts = [row[k] for k in ("OL", "NR-CL", "R-CL") if k in row]
+            row["Overall"] = float(np.mean(parts))
+            row["scenarios"] = len(ids)
+            rows[planner][name] = row
+    wall = time.perf_counter() - t_start
+    (args.out / "table1.json").write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1))
+    lines = []
+    for name in splits:
+        lines += [f"**{name}** ({len(splits[name])} scenarios)", ""]
+        lines += ["| planner | OL | NR-CL | R-CL | Overall | failed NR / R |", "|---|---|---|---|---|---|"]
+        for planner in args.planners:
+            r = rows[planner][name]
+            fmt = [f"{r[k]:.4f}" if k in r else "-" for k in ("OL", "NR-CL", "R-CL", "Overall")]
+            fails = " / ".join(str(r.get(f"{k} failed", "-")) for k in ("NR-CL", "R-CL"))
+            lines.append(f"| {planner} | {' | '.join(fmt)} | {fails} |")
+        lines.append("")
+    (args.out / "table1.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
