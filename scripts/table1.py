@@ -41,7 +41,14 @@ def _simulate(args: argparse.Namespace, planner: str, mode: str, split: Path, ou
     if not out.exists():
         cmd = [sys.executable, "-m", "int2planner.cli", "simulate", "--data", str(args.data)]
         cmd += ["--planner", planner, "--mode", mode, "--split", str(split), "--out", str(out), "--quiet"]
-        cmd += ["--step-budget-s", str(args.step_budget_s), "--threads", "1"]
+        cmd += [
+            "--step-budget-s",
+            str(args.step_budget_s),
+            "--threads",
+            "1",
+            "--max-steps",
+            str(args.max_steps),
+        ]
         cmd += ["--ray", args.ray] if args.ray else ["--workers", str(args.workers)]
         t0 = time.perf_counter()
         rc = subprocess.run(cmd).returncode
@@ -78,7 +85,7 @@ def _closed_loop(result: dict[str, Any], ids: list[str]) -> tuple[float, int, di
     )
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, required=True)
     ap.add_argument("--val", type=Path, required=True)
@@ -90,7 +97,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ray", default=None)
     ap.add_argument("--step-budget-s", type=float, default=1.0)
-    args = ap.parse_args()
+    ap.add_argument("--max-steps", type=int, default=150, help="planner steps per scenario (150 = 15 s)")
+    args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     splits = {name: list(read_split(getattr(args, name))) for name in args.splits}
     union = sorted({i for ids in splits.values() for i in ids})
