@@ -264,21 +264,3 @@ def test_a_crossing_agent_counts_by_the_likelihood_of_its_colliding_modes(p_cros
         assert traj.xy[:, 0].max() < side and p.last_candidates[p.last_choice].collision_free
     else:  # 0.22 < collision_mass (0.3): the learned plan is kept
         np.testing.assert_allclose(traj.xy[-1, 0], 16.0 + 64.0, atol=0.5)
-
-
-def test_the_ego_waits_for_a_crossing_agent_to_pass_then_goes_on():
-    # a car crossing the ego's lane northwards at 5 m/s along x = 50: in the lane from about 3.4 s
-    # to 4.6 s. The learned plan (8 m/s) would hit it at about 3.9 s.
-    crosser = straight(50.0, -20.0, 0.0)
-    crosser[:, 2] = np.pi / 2
-    t = (np.arange(T) + 1) * 0.1
-    pred = np.zeros((1, 1, T, 2))
-    pred[..., 0], pred[..., 1] = 50.0, -20.0 + 5.0 * t
-    crosser[:, 1] = -20.0 + 5.0 * (np.arange(len(crosser)) - 20) * 0.1  # the same motion, logged
-    sc = scenario(straight(0.0, 0.0, 8.0), others=[(crosser, AgentType.CAR, CAR_L, 1.9)])
-    model = ScriptedModel(_line_plan(16.0, 8.0), predictions=pred, pred_scores=[[1.0]], agents=[1])
-    p, traj = _run(sc, model)
-    crossing = box_corners(pred[0, 0], np.full(T, np.pi / 2), CAR_L, 1.9)
-    assert not boxes_overlap(box_corners(traj.xy, traj.heading, EGO_L, 1.9), crossing).any()
-    assert p.last_candidates[p.last_choice].collision_free
-    assert traj.xy[-1, 0] > 60.0  # it went on once the crosser had passed, it did not stop for good

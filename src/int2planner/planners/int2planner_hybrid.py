@@ -29,9 +29,8 @@ through iterative optimization based on these constrains." The rest is our desig
 5. **check and iterate**: the trajectory's boxes are tested against the predicted boxes in 2-D at
    every 0.1 s, every mode of confidence >= ``mode_floor``; an agent counts where its modes that
    hit the ego are together ``collision_mass`` likely (agents behind the ego and those
-   overlapping it now are not its to avoid); a collision at step k caps ``s`` behind where it
-   collided until the agent has left that place (a crossing agent passes and the ego goes on;
-   a standing one holds it to the end); a corner outside the drivable area (the metric's geometry)
+   overlapping it now are not its to avoid); a collision at step k caps ``s`` from step k on
+   further behind where it collided; a corner outside the drivable area (the metric's geometry)
    halves the lateral limit. At most ``max_iterations`` rounds.
 
 A standing ego's plan that waits before it drives off is first shifted to drive off now
@@ -291,7 +290,6 @@ class Int2PlannerHybrid(Planner):
         self.last_candidates: list[CandidateResult] = []
         self.last_choice: int = -1
         self.last_outputs: Int2PlannerOutputs | None = None
-        self._hit_modes = np.zeros(0, np.int64)  # agent modes of the last collision found
 
     @classmethod
     def from_checkpoint(
@@ -515,11 +513,8 @@ class Int2PlannerHybrid(Planner):
                 ego, s, s_ego, modes, agent_corners, overlapping_now, ego_len
             )
             if np.isfinite(first_hit):
-                # stay behind the collision point for as long as the agent is there (a crossing
-                # agent passes, then the ego may go on); a standing one holds it to the end
-                until = _occupied_until(ego[k_hit], k_hit, modes, agent_corners, self._hit_modes)
-                cap = max(s[k_hit] - cfg.backoff_m * it, s_ego)
-                ub[: until + 1] = np.minimum(ub[: until + 1], cap)
+                ub[k_hit:] = np.minimum(ub[k_hit:], max(s[k_hit] - cfg.backoff_m * it, s_ego))
+                ub = np.minimum.accumulate(ub[::-1])[::-1]
             if not inside and limit > 0.05:
                 limit *= 0.5
             elif not inside:
@@ -595,24 +590,7 @@ class Int2PlannerHybrid(Planner):
         if not hit.any():
             return np.inf, -1
         k = int(np.argmax(hit.any(axis=0)))
-        self._hit_modes = np.flatnonzero(hit[:, k])
         return (k + 1) * DT_S, k
-
-
-def _occupied_until(
-    pose_box: np.ndarray, k: int, modes: AgentModes, agent_corners: np.ndarray | None, hit_modes: np.ndarray
-) -> int:
-    """The last step at which any of the ``hit_modes`` overlaps the ego's box ``pose_box`` (5,)
-    where it collided at step ``k``, counting on from ``k`` while they overlap it."""
-    if agent_corners is None or len(hit_modes) == 0:
-        return len(modes.boxes[0]) - 1 if len(modes.boxes) else k
-    there = boxes_overlap(_boxes_corners(pose_box)[None, None], agent_corners[hit_modes])  # (H, T)
-    steps = there.shape[1]
-    last = k
-    for row in there:
-        after = np.flatnonzero(~row[k:])
-        last = max(last, k + int(after[0]) - 1 if len(after) else steps - 1)
-    return last
 
 
 def _without_start_delay(target_s: np.ndarray, s_ego: float, move_m: float, min_go_m: float) -> np.ndarray:
