@@ -166,6 +166,7 @@ def small_ds(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("anim") / "ds"
     args = ["generate", "--out", str(out), "--network", "grid", "--seed", "4", "--scenarios", "2"]
     args += ["--horizon-s", "15", "--grid-size", "2", "--warmup-s", "20", "--record-s", "20", "--quiet"]
+    args += ["--ego-types", "car,bus,truck"]  # the bus ego of the collision test
     assert main(args) == 0
     return out
 

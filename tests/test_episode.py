@@ -150,7 +150,14 @@ def road_ds(tmp_path_factory) -> Path:
     cmd = [binary("netconvert"), "-n", str(d / "road.nod.xml"), "-e", str(d / "road.edg.xml")]
     run([*cmd, "-o", str(net), "--no-turnarounds"], "netconvert")
     config = GenerateConfig(
-        network=str(net), seed=0, scenarios=10, horizon_s=15, warmup_s=30, record_s=40, density_scale=10
+        network=str(net),
+        seed=0,
+        scenarios=10,
+        horizon_s=15,
+        warmup_s=30,
+        record_s=40,
+        density_scale=10,
+        ego_types="car,bus,truck",
     )
     generate_dataset(config, d / "ds", progress=False)
     return d / "ds"

@@ -367,3 +367,30 @@ def test_ttc_ahead_is_judged_from_the_rear_axle():
     assert time_to_collision(ctx, [])[0] == pytest.approx(0.3)
     centred = EpisodeContext(EpisodeLog(**{**ctx.log.__dict__, "rear_axle_to_center_m": 0.0}))
     assert time_to_collision(centred, [])[0] == np.inf
+
+
+def test_a_folded_connector_keeps_its_whole_area():
+    """A hairpin connector 3.2 m wide (krems :525639_1_0, shifted to the origin): its inner
+    boundary folds over, so the ring left + reversed right crosses itself. Repairing the ring
+    alone loses part of the lane (centreline points 0.22 and 0.17 m outside its own polygon); the
+    lane's polygon must hold every centreline point."""
+    import shapely
+
+    from int2planner.metrics.closed_loop.mapgeom import lane_polygon
+
+    centre = np.array([[0.0, 0.0], [-6.54, -2.37], [-8.64, -3.5], [-6.31, -3.37], [0.45, -2.01]])
+    left = np.array([[0.55, -1.5], [-5.89, -3.83], [-7.1, -3.07], [-6.51, -1.78], [0.13, -0.44]])
+    right = np.array([[-0.55, 1.5], [-7.19, -0.91], [-10.18, -3.93], [-6.11, -4.96], [0.77, -3.58]])
+    ring = shapely.Polygon(np.concatenate([left, right[::-1]]))
+    assert not ring.is_valid
+    repaired = shapely.make_valid(ring).buffer(0)
+    assert shapely.distance(repaired, shapely.points(centre)) == pytest.approx(
+        [0, 0.22, 0, 0.17, 0], abs=0.01
+    )
+    poly = lane_polygon(left, right)
+    assert np.all(shapely.distance(poly, shapely.points(centre)) < 1e-9)
+    assert np.all(shapely.distance(poly, shapely.points(np.concatenate([left, right]))) < 1e-9)
+    assert not poly.contains(shapely.Point(-12.0, -4.0))  # beyond the outer boundary
+    # a valid ring is used as it is
+    straight_left, straight_right = np.array([[0.0, 1.0], [10.0, 1.0]]), np.array([[0.0, -1.0], [10.0, -1.0]])
+    assert lane_polygon(straight_left, straight_right).area == pytest.approx(20.0)

@@ -39,6 +39,7 @@ def cl_ds(tmp_path_factory):
     out = tmp_path_factory.mktemp("cl") / "ds"
     args = ["generate", "--out", str(out), "--network", "grid", "--seed", "4", "--scenarios", "3"]
     args += ["--horizon-s", "15", "--grid-size", "3", "--warmup-s", "40", "--record-s", "60", "--quiet"]
+    args += ["--ego-types", "car,bus,truck"]  # the windows these tests were written on
     assert main(args) == 0
     return out
 

@@ -43,6 +43,12 @@ def cli() -> None:
     "--warmup-s", type=float, default=90.0, show_default=True, help="Simulated time before recording."
 )
 @click.option("--record-s", type=float, default=120.0, show_default=True, help="Recorded time per SUMO run.")
+@click.option(
+    "--ego-types",
+    default=None,
+    help="Vehicle types the ego may be (comma-separated: car, bus, truck). "
+    "Default: car for --horizon-s 15 (closed loop), all three for 8.",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset in --out.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def generate(
@@ -55,6 +61,7 @@ def generate(
     grid_size: int,
     warmup_s: float,
     record_s: float,
+    ego_types: str | None,
     overwrite: bool,
     quiet: bool,
 ) -> None:
@@ -70,6 +77,7 @@ def generate(
         grid_size=grid_size,
         warmup_s=warmup_s,
         record_s=record_s,
+        ego_types=ego_types,
     )
     manifest = generate_dataset(config, out, overwrite=overwrite, progress=not quiet)
     click.echo(
@@ -581,6 +589,13 @@ def animate(episode: Path, out: Path, data: Path | None, fps: int, stride: int) 
 @click.option("--per-type", type=int, default=None, help="Scenarios per type (val 100, hard 20).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--from-split", default="val", show_default=True, help="Dataset split for val (or all).")
+@click.option(
+    "--by",
+    type=click.Choice(["scenario_type", "network"]),
+    default="scenario_type",
+    show_default=True,
+    help="Per scenario type (nuPlan's Val14) or per network type (grid, random, spider, osm).",
+)
 def split(
     data: Path,
     out: Path,
@@ -589,12 +604,16 @@ def split(
     per_type: int | None,
     seed: int,
     from_split: str,
+    by: str,
 ) -> None:
     """Benchmark splits: val (up to 100 per type) or hard (where PDM-Closed scores worst)."""
     from int2planner.simulation.splits import write_split
 
-    s = write_split(kind, data, out, result_path, per_type, seed, None if from_split == "all" else from_split)
-    click.echo(f"wrote {len(s['scenarios'])} scenarios ({len(s['by_type'])} types) to {out}")
+    s = write_split(
+        kind, data, out, result_path, per_type, seed, None if from_split == "all" else from_split, by
+    )
+    groups = "types" if by == "scenario_type" else "network types"
+    click.echo(f"wrote {len(s['scenarios'])} scenarios ({len(s['by_type'])} {groups}) to {out}")
 
 
 @cli.command()

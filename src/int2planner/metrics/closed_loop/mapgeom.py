@@ -44,15 +44,9 @@ class MapGeometry:
 
     @cached_property
     def lane_polygons(self) -> np.ndarray:
-        """(D,) shapely polygons of the drivable lanes."""
+        """(D,) shapely polygons of the drivable lanes (:func:`lane_polygon`)."""
         m = self.map
-        polys = []
-        for i in self.drivable_lanes:
-            ring = np.concatenate([m.left_boundary[i], m.right_boundary[i][::-1]])
-            p = shapely.Polygon(ring)
-            if not p.is_valid:
-                p = shapely.make_valid(p).buffer(0)
-            polys.append(p)
+        polys = [lane_polygon(m.left_boundary[i], m.right_boundary[i]) for i in self.drivable_lanes]
         return np.array(polys, dtype=object)
 
     @cached_property
@@ -119,6 +113,26 @@ class MapGeometry:
         """Whether lane ``b`` is a successor or predecessor of lane ``a``."""
         m = self.map
         return b in m.successors[a] or b in m.predecessors[a]
+
+
+def lane_polygon(left: np.ndarray, right: np.ndarray) -> shapely.Geometry:
+    """A lane's area from its boundaries (P, 2) and (Q, 2): the ring left + reversed right.
+
+    Where that ring crosses itself (a turn tighter than half the lane's width folds the inner
+    boundary over, as on some OpenStreetMap junction connectors), repairing the ring alone drops
+    part of the lane, centreline included; then the lane is also the union of the quadrilaterals
+    between consecutive boundary points (their convex hulls), which always cover the centreline.
+    """
+    ring = np.concatenate([left, right[::-1]])
+    p = shapely.Polygon(ring)
+    if p.is_valid:
+        return p
+    p = shapely.make_valid(p).buffer(0)
+    if len(left) != len(right):
+        return p
+    quads = np.stack([left[:-1], left[1:], right[1:], right[:-1]], axis=1)  # (P-1, 4, 2)
+    hulls = shapely.convex_hull(shapely.multipoints(quads))
+    return shapely.union_all([p, *hulls.tolist()])
 
 
 def driven_lanes(geom: MapGeometry, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:

@@ -74,8 +74,7 @@ def write_vtypes(path: Path, rng: np.random.Generator) -> None:
 
 
 def _random_trips(net: Path, out: Path, seed: int, end_s: float, args: list[str], what: str) -> None:
-    tools.run_python_tool(
-        "randomTrips.py",
+    tools.random_trips(  # in this process: the same trips as the script, without its start-up
         [
             "-n",
             str(net),

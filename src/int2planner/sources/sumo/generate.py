@@ -31,7 +31,14 @@ from int2planner.procs import die_with_parent
 from int2planner.scenario.containers import MapData, Scenario
 from int2planner.sources.sumo import demand, network
 from int2planner.sources.sumo.recorder import DT, record_run, sumo_options
-from int2planner.sources.sumo.windows import WindowBuilder, WindowSpec, candidate_windows
+from int2planner.sources.sumo.windows import (
+    CLOSED_LOOP_EGO_TYPES,
+    EGO_TYPES,
+    WindowBuilder,
+    WindowSpec,
+    candidate_windows,
+    parse_ego_types,
+)
 from int2planner.store import DatasetWriter
 
 HORIZONS_S = (8, 15)
@@ -51,6 +58,11 @@ class GenerateConfig:
     record_s: float = 120.0
     max_per_run: int = 500
     density_scale: float = 1.0
+    ego_types: str | None = None  # e.g. "car,bus,truck"; None: cars (15 s), every vehicle (8 s)
+    # > 0: a run stops recording once it has this many candidate windows per scenario of its
+    # quota (at most record_s); faster, but the windows come from fewer seconds of traffic.
+    # 0 (default): every run records record_s.
+    candidates_per_scenario: float = 0.0
 
     def __post_init__(self) -> None:
         if self.scenarios < 1:
@@ -71,6 +83,8 @@ class GenerateConfig:
             network.check_network_file(self.network_path)
         if self.warmup_s < 0:
             raise InputError(f"--warmup-s {self.warmup_s}: must be >= 0")
+        if self.candidates_per_scenario < 0:
+            raise InputError(f"candidates_per_scenario {self.candidates_per_scenario}: must be >= 0")
         min_record = (self.spec.num_steps + 1) * DT
         if self.record_s < min_record:
             raise InputError(f"--record-s {self.record_s}: must be at least {min_record:.1f} s (one window)")
@@ -86,11 +100,22 @@ class GenerateConfig:
         future = round(self.horizon_s / DT)
         # closed-loop windows start on a 2 s grid, where restart states are saved
         stride = 20 if self.horizon_s == 15 else 10
-        return WindowSpec(future_steps=future, stride_steps=stride)
+        closed_loop = self.horizon_s == 15
+        if self.ego_types is not None:
+            egos = parse_ego_types(self.ego_types)
+        else:
+            egos = tuple(int(t) for t in (CLOSED_LOOP_EGO_TYPES if closed_loop else EGO_TYPES))
+        return WindowSpec(
+            future_steps=future, stride_steps=stride, ego_types=egos, collision_free=closed_loop
+        )
 
     def settings(self) -> dict[str, Any]:
         d = asdict(self)
         d.pop("workers")
+        if d["ego_types"] is None:  # the default: settings as before the option existed
+            d.pop("ego_types")
+        if not d["candidates_per_scenario"]:  # the default, as before the option existed
+            d.pop("candidates_per_scenario")
         if self.network_path is not None:
             d["network"] = str(self.network_path.resolve())
             d["network_sha256"] = network.file_digest(self.network_path)
@@ -151,6 +176,7 @@ def run_unit(
             shutil.copyfile(config.network_path, net_path)
         map_id = _map_id(config, run)
         net = network.read_network(net_path, map_id)
+        stats["network_s"] = time.perf_counter() - t_start
         files = demand.write_trips(
             net_path,
             folder,
@@ -160,15 +186,21 @@ def run_unit(
             label=config.network,
         )
         stats["setup_s"] = time.perf_counter() - t_start
+        stats["demand_s"] = stats["setup_s"] - stats["network_s"]
         spec = config.spec
         save_steps = None
         if config.horizon_s == 15:
             save_steps = set(range(0, round(config.record_s / DT), spec.stride_steps))
+        stop = None
+        if config.candidates_per_scenario > 0:
+            stop = _enough_candidates(net, spec, config.candidates_per_scenario * quota)
         t_sim = time.perf_counter()
         rec = record_run(
-            net_path, files, net, run_seed, config.warmup_s, config.record_s, save_steps, on_steps
+            net_path, files, net, run_seed, config.warmup_s, config.record_s, save_steps, on_steps, stop
         )
         stats["sim_s"] = time.perf_counter() - t_sim
+        stats["recorded_s"] = rec.valid.shape[1] * DT
+        stats.update(rec.timings)
         stats["agents"] = float(len(rec.ids))
         net_bytes = net_path.read_bytes()
     t_build = time.perf_counter()
@@ -200,6 +232,15 @@ def run_unit(
     )
 
 
+def _enough_candidates(net: network.NetworkInfo, spec: WindowSpec, need: float) -> Callable[[Any], bool]:
+    """``record_run``'s ``stop``: whether the recording so far has ``need`` candidate windows."""
+
+    def stop(partial: Any) -> bool:
+        return len(candidate_windows(partial, net, spec)) >= need
+
+    return stop
+
+
 def _run_index(unit: str) -> int:
     return int(unit.removeprefix("run"))
 
@@ -222,7 +263,7 @@ def generate_dataset(
     settings = config.settings()
     if config.network_path is not None:
         # read the whole network before anything is written: a bad file must leave no dataset
-        network.read_network(config.network_path, "check")
+        network.read_network(config.network_path, _map_id(config, 0))  # parsed once: runs reuse it
     fresh = not out.exists()
     writer = DatasetWriter(out, source="sumo", settings=settings, overwrite=overwrite)
     done = {r.unit: r.scenarios for r in writer.shards}

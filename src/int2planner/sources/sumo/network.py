@@ -159,9 +159,29 @@ def _lane_kind(edge_function: str, allowed: set[str]) -> LaneKind:
     return LaneKind.SIDEWALK
 
 
+# the latest network read, by (sha256 of the file, map id): generate reads one user network
+# for its check and again in every run (from a copy); the result is not modified by its users
+_READ_CACHE: dict[tuple[str, str], NetworkInfo] = {}
+
+
 def read_network(path: Path, map_id: str) -> NetworkInfo:
     """Read a SUMO network into a MapData (lanes, connectors, crossings, sidewalks, walking areas,
-    junction polygons) with successors, predecessors and neighbours."""
+    junction polygons) with successors, predecessors and neighbours. A file with the same content
+    and ``map_id`` as the previous call is not parsed again (its NetworkInfo is returned)."""
+    try:
+        key = (hashlib.sha256(path.read_bytes()).hexdigest(), map_id)
+    except OSError:
+        key = None
+    if key is not None and key in _READ_CACHE:
+        return _READ_CACHE[key]
+    info = _read_network(path, map_id)
+    _READ_CACHE.clear()
+    if key is not None:
+        _READ_CACHE[key] = info
+    return info
+
+
+def _read_network(path: Path, map_id: str) -> NetworkInfo:
     import sumolib
 
     try:

@@ -10,9 +10,12 @@ from __future__ import annotations
 import gzip
 import re
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +26,7 @@ from int2planner.sources.sumo.network import NetworkInfo
 
 DT = 0.1
 PROGRESS_EVERY = 100  # simulation steps between progress reports of record_run
+STOP_CHECK_EVERY = 10  # recorded steps between questions to record_run's ``stop``
 VCLASS_TO_TYPE = {
     "passenger": AgentType.CAR,
     "taxi": AgentType.CAR,
@@ -104,6 +108,7 @@ class Recording:
     tl_states: np.ndarray
     saved_states: dict[int, bytes] = field(default_factory=dict)
     begin_s: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)  # wall time [s] of the phases
 
 
 class _Growable:
@@ -133,9 +138,13 @@ def record_run(
     record_s: float,
     save_state_steps: set[int] | None = None,
     on_steps: Callable[[int], None] | None = None,
+    stop: Callable[[Any], bool] | None = None,
 ) -> Recording:
     """Run SUMO for ``warmup_s`` + ``record_s`` seconds; record the last ``record_s`` at 10 Hz.
-    ``on_steps(n)`` is told every :data:`PROGRESS_EVERY` simulation steps how many were done."""
+    ``on_steps(n)`` is told every :data:`PROGRESS_EVERY` simulation steps how many were done.
+    ``stop(partial)``, if given, is asked every :data:`STOP_CHECK_EVERY` recorded steps with the
+    recording so far (``types``, ``routes``, ``valid``, ``lane``); recording ends early when it
+    answers True (the steps not simulated still count as done for ``on_steps``)."""
     import libsumo as ls
     from libsumo import constants as tc
 
@@ -147,11 +156,15 @@ def record_run(
         cmd += ["--additional-files", ",".join(additional)]
     if routes:
         cmd += ["-r", ",".join(routes)]
+    t = time.perf_counter()
     ls.start([*cmd, *sumo_options(seed)])
+    load_s = time.perf_counter() - t
     try:
-        return _record(ls, tc, net, warmup_s, record_s, save_state_steps or set(), on_steps)
+        rec = _record(ls, tc, net, warmup_s, record_s, save_state_steps or set(), on_steps, stop)
     finally:
         ls.close()
+    rec.timings["sim_load_s"] = load_s
+    return rec
 
 
 def _record(
@@ -162,8 +175,10 @@ def _record(
     record_s: float,
     save_steps: set[int],
     on_steps: Callable[[int], None] | None = None,
+    stop: Callable[[Any], bool] | None = None,
 ) -> Recording:
     veh_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_SPEED_LAT, tc.VAR_LANE_ID]
+    var_pos, var_angle, var_speed, var_speed_lat, var_lane = veh_vars
     per_vars = [tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED]
     steps = round(record_s / DT)
     buf = _Growable(steps)
@@ -203,6 +218,22 @@ def _record(
         for p in ls.simulation.getDepartedPersonIDList():
             ls.person.subscribe(p, per_vars)
 
+    # during the warm-up, the agents that would be subscribed are only noted (SUMO would gather
+    # their variables every step for nobody); they are subscribed when recording starts, in
+    # departure order, which gives the same subscriptions as subscribing each on departure
+    warm_vehicles: dict[str, None] = {}
+    warm_persons: dict[str, None] = {}
+
+    def note_new() -> None:
+        for v in ls.simulation.getDepartedIDList():
+            warm_vehicles[v] = None
+        for v in ls.simulation.getArrivedIDList():
+            warm_vehicles.pop(v, None)
+        for p in ls.simulation.getDepartedPersonIDList():
+            warm_persons[p] = None
+        for p in ls.simulation.getArrivedPersonIDList():
+            warm_persons.pop(p, None)
+
     def register(aid: str, person: bool) -> int:
         row = len(ids)
         row_of[aid] = row
@@ -220,16 +251,27 @@ def _record(
         buf.ensure(len(ids))
         return row
 
+    reported = 0
+
     def tick(k: int) -> None:
+        nonlocal reported
         if on_steps is not None and k % PROGRESS_EVERY == PROGRESS_EVERY - 1:
             on_steps(PROGRESS_EVERY)
+            reported += PROGRESS_EVERY
 
+    t_warm = time.perf_counter()
     warm_steps = round(warmup_s / DT)
     for k in range(warm_steps):
         ls.simulationStep()
-        subscribe_new()
+        note_new()
         tick(k)
+    for v in warm_vehicles:
+        ls.vehicle.subscribe(v, veh_vars)
+    for p in warm_persons:
+        ls.person.subscribe(p, per_vars)
     begin_s = ls.simulation.getTime()
+    planned = warm_steps + steps
+    t_rec = time.perf_counter()
     saved: dict[int, bytes] = {}
     with tempfile.TemporaryDirectory() as tmp:
         state_path = str(Path(tmp) / "state.xml")
@@ -248,24 +290,22 @@ def _record(
             ):
                 if not results:
                     continue
-                rows = np.empty(len(results), np.int64)
-                vals = np.empty((len(results), 5))
-                lanes = np.full(len(results), -1, np.int32)
-                for j, (aid, r) in enumerate(results.items()):
-                    row = row_of.get(aid)
-                    if row is None:
-                        row = register(aid, person)
-                    rows[j] = row
-                    pos = r[tc.VAR_POSITION]
-                    vals[j, 0] = pos[0]
-                    vals[j, 1] = pos[1]
-                    vals[j, 2] = r[tc.VAR_ANGLE]
-                    vals[j, 3] = r[tc.VAR_SPEED]
-                    if not person:
-                        vals[j, 4] = r[tc.VAR_SPEED_LAT]
-                        lanes[j] = lane_index.get(r[tc.VAR_LANE_ID], -1)
-                    else:
-                        vals[j, 4] = 0.0
+                n = len(results)
+                for aid in results:
+                    if aid not in row_of:
+                        register(aid, person)
+                rows = np.fromiter((row_of[aid] for aid in results), np.int64, n)
+                res = list(results.values())
+                vals = np.empty((n, 5))
+                vals[:, 0:2] = [r[var_pos] for r in res]
+                vals[:, 2] = np.fromiter((r[var_angle] for r in res), np.float64, n)
+                vals[:, 3] = np.fromiter((r[var_speed] for r in res), np.float64, n)
+                if not person:
+                    vals[:, 4] = np.fromiter((r[var_speed_lat] for r in res), np.float64, n)
+                    lanes = np.fromiter((lane_index.get(r[var_lane], -1) for r in res), np.int32, n)
+                else:
+                    vals[:, 4] = 0.0
+                    lanes = np.full(n, -1, np.int32)
                 # raw for now: front bumper, SUMO's heading and speed; boxes are placed after
                 # the run, when each agent's whole path is known (see boxes_from_fronts)
                 st = buf.states[rows, k]
@@ -283,10 +323,23 @@ def _record(
                 code = np.frombuffer(ls.trafficlight.getRedYellowGreenState(tls).encode(), np.uint8)
                 ok = link_idx < len(code)
                 tl_states[rows[ok], k] = code_table[code[link_idx[ok]]]
-    if on_steps is not None and (warm_steps + steps) % PROGRESS_EVERY:
-        on_steps((warm_steps + steps) % PROGRESS_EVERY)
+            if stop is not None and (k + 1) % STOP_CHECK_EVERY == 0 and k + 1 < steps:
+                a = len(ids)
+                partial = SimpleNamespace(
+                    types=np.array(types, np.int8),
+                    routes=routes,
+                    valid=buf.valid[:a, : k + 1],
+                    lane=buf.lane[:a, : k + 1],
+                )
+                if stop(partial):
+                    steps = k + 1
+                    break
+    t_post = time.perf_counter()
+    if on_steps is not None and planned > reported:
+        on_steps(planned - reported)
     a = len(ids)
-    states, valid, lane = buf.states[:a], buf.valid[:a], buf.lane[:a]
+    states, valid, lane = buf.states[:a, :steps], buf.valid[:a, :steps], buf.lane[:a, :steps]
+    tl_states = tl_states[:, :steps]
     _invalidate_jumps(states, valid)
     boxes_from_fronts(states, valid, np.asarray(lengths, np.float64))
     return Recording(
@@ -302,6 +355,11 @@ def _record(
         tl_states=tl_states,
         saved_states=saved,
         begin_s=begin_s,
+        timings={
+            "sim_warmup_s": t_rec - t_warm,
+            "sim_record_s": t_post - t_rec,
+            "sim_boxes_s": time.perf_counter() - t_post,
+        },
     )
 
 

@@ -1,8 +1,18 @@
 """Cutting scenario windows out of a recorded SUMO run.
 
-A window is (ego, first step): any car, bus or truck that is valid over the whole window and on
-a drivable lane at t0 can be the ego, so one run yields many scenarios. Other agents are kept
-if they come within ``agent_radius_m`` of the ego at any step of the window.
+A window is (ego, first step): any vehicle of ``WindowSpec.ego_types`` that is valid over the
+whole window and on a drivable lane at t0 can be the ego, so one run yields many scenarios. Other
+agents are kept if they come within ``agent_radius_m`` of the ego at any step of the window.
+
+Closed-loop windows (``generate --horizon-s 15``) are built so that the logged ego is an expert
+that nuPlan's metrics can score as they score nuPlan's human drivers (docs/benchmark.md, "The
+expert's score on every network type"): the ego is a passenger car by default (every planner
+drives a passenger car's box; ``generate --ego-types`` opens buses and trucks), and a window in
+which the logged ego's box overlaps another agent's box from t0 on is dropped
+(``WindowSpec.collision_free``): SUMO does not check vehicles' boxes against pedestrians on
+crossings and walking areas, nor every pair of boxes in junctions and sublanes, so its log can
+hold a contact that a real log cannot. Training windows (8 s) keep every vehicle type and every
+window, as before.
 """
 
 from __future__ import annotations
@@ -12,14 +22,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from int2planner.errors import InputError
+from int2planner.geometry import box_corners, boxes_overlap
 from int2planner.scenario.containers import AgentTracks, Route, Scenario, SimRestart, TrafficLights
 from int2planner.scenario.lanegraph import LaneGraph, nearest_lanes, ragged_int
 from int2planner.scenario.tags import tag_scenario
-from int2planner.scenario.types import AgentType, LaneKind
+from int2planner.scenario.types import AgentState, AgentType, LaneKind
 from int2planner.sources.sumo.network import NetworkInfo
 from int2planner.sources.sumo.recorder import Recording
 
-EGO_TYPES = (AgentType.CAR, AgentType.BUS, AgentType.TRUCK)
+EGO_TYPES = (AgentType.CAR, AgentType.BUS, AgentType.TRUCK)  # every type that can be an ego
+CLOSED_LOOP_EGO_TYPES = (AgentType.CAR,)  # the default of closed-loop windows
+
+
+def parse_ego_types(text: str) -> tuple[int, ...]:
+    """``generate --ego-types`` (comma-separated: car, bus, truck) as :class:`AgentType` values."""
+    names = {t.name.lower(): int(t) for t in EGO_TYPES}
+    out = []
+    for word in (w.strip().lower() for w in text.split(",")):
+        if word not in names:
+            expected = ", ".join(names)
+            raise InputError(f"--ego-types {text}: unknown type {word!r}, expected some of {expected}")
+        if names[word] not in out:
+            out.append(names[word])
+    if not out:
+        raise InputError(f"--ego-types {text}: no type given")
+    return tuple(sorted(out))
 
 
 @dataclass(frozen=True)
@@ -30,6 +58,8 @@ class WindowSpec:
     agent_radius_m: float = 80.0
     light_radius_m: float = 150.0
     secondary_length_m: float = 300.0
+    ego_types: tuple[int, ...] = tuple(int(t) for t in EGO_TYPES)  # AgentType values
+    collision_free: bool = False  # drop windows whose logged ego touches another box from t0 on
 
     @property
     def num_steps(self) -> int:
@@ -42,7 +72,7 @@ def candidate_windows(rec: Recording, net: NetworkInfo, spec: WindowSpec) -> np.
     steps = rec.valid.shape[1]
     if steps < t_len:
         return np.zeros((0, 2), np.int64)
-    rows = np.flatnonzero(np.isin(rec.types, EGO_TYPES))
+    rows = np.flatnonzero(np.isin(rec.types, np.asarray(spec.ego_types)))
     rows = np.array([r for r in rows if rec.routes[r]], np.int64)
     if rows.size == 0:
         return np.zeros((0, 2), np.int64)
@@ -55,6 +85,27 @@ def candidate_windows(rec: Recording, net: NetworkInfo, spec: WindowSpec) -> np.
     on_lane = (lane_t0 >= 0) & drivable[np.maximum(lane_t0, 0)]
     r_idx, s_idx = np.nonzero(full & on_lane)
     return np.stack([rows[r_idx], starts[s_idx]], axis=1)
+
+
+def logged_ego_collides(
+    states: np.ndarray, valid: np.ndarray, length: np.ndarray, width: np.ndarray, t0: int
+) -> bool:
+    """Whether the box of agent 0 (the ego) overlaps another agent's box at a valid step from
+    ``t0`` on: ``states`` (N, T, S) box centres, ``valid`` (N, T), sizes (N,) [m]."""
+    if states.shape[0] < 2:
+        return False
+    s = states[:, t0:]
+    ego = box_corners(s[0, :, : AgentState.Y + 1], s[0, :, AgentState.HEADING], length[0], width[0])
+    others = box_corners(
+        s[1:, :, : AgentState.Y + 1], s[1:, :, AgentState.HEADING], length[1:, None], width[1:, None]
+    )
+    near = np.linalg.norm(s[1:, :, : AgentState.Y + 1] - s[:1, :, : AgentState.Y + 1], axis=-1)
+    reach = 0.5 * (np.hypot(length[0], width[0]) + np.hypot(length[1:], width[1:]))[:, None]
+    close = valid[1:, t0:] & (near <= reach)
+    if not close.any():
+        return False
+    n, f = np.nonzero(close)
+    return bool(boxes_overlap(ego[f], others[n, f]).any())
 
 
 def _driven_lanes(lanes: np.ndarray) -> list[int]:
@@ -168,6 +219,8 @@ class WindowBuilder:
         states = rec.states[rows, win].copy()
         v = valid[rows]
         states[~v] = 0.0
+        if spec.collision_free and logged_ego_collides(states, v, rec.length[rows], rec.width[rows], c):
+            return None
         agents = AgentTracks(
             ids=np.array([rec.ids[r] for r in rows]),
             types=rec.types[rows],
