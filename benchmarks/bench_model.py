@@ -72,16 +72,18 @@ def full_batch(preset: str, batch_size: int, seed: int = 0) -> FeatureBatch:
     )
 
 
-def matmul_gflops(n: int = 1024, repeats: int = 30) -> float:
-    """Best fp32 GFLOP/s of an n x n matmul (a rate the model's matmuls cannot exceed)."""
+def matmul_gflops(n: int = 1024, repeats: int = 30, clock=time.perf_counter) -> float:
+    """Best fp32 GFLOP/s of an n x n matmul (a rate the model's matmuls cannot exceed), by
+    ``clock`` (wall time; ``time.process_time``: the CPU time of this process's threads, which
+    time taken by other processes on a shared machine does not inflate)."""
     a, b = torch.randn(n, n), torch.randn(n, n)
     for _ in range(3):
         a @ b
     best = float("inf")
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         a @ b
-        best = min(best, time.perf_counter() - t)
+        best = min(best, clock() - t)
     return 2 * n**3 / best / 1e9
 
 

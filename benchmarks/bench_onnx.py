@@ -9,7 +9,9 @@ faster), the same tensors for both runtimes. Each call is the planner's: a ``Fea
 an ``Int2PlannerOutput`` out (for onnxruntime: the numpy copies in and out included). Calls of the
 two runtimes alternate in rounds, so both see the same machine load; the numbers are medians over
 all rounds after a warm-up. The floor is the inference FLOPs (``FlopCounterMode``) over the best
-fp32 matmul rate measured in the same run at the same thread count (``bench_model.py``).
+fp32 matmul rate measured in the same run at the same thread count (``bench_model.py``). Both are
+also measured in CPU time (``time.process_time``), which other processes on a shared machine do
+not inflate.
 
 Writes ``benchmarks/results/onnx.json``.
 """
@@ -94,8 +96,10 @@ def _load_average() -> list[float] | None:
 
 
 def latencies(model: Int2PlannerModel, onnx: OnnxModel, batch: FeatureBatch, repeats: int, rounds: int):
-    """Per-call seconds of both runtimes, alternating in ``rounds`` rounds after a warm-up."""
-    times: dict[str, list[float]] = {"torch": [], "onnx": []}
+    """Per-call seconds of both runtimes, alternating in ``rounds`` rounds after a warm-up: wall
+    time under the runtime's name, this process's CPU time (all its threads) under
+    ``<name>_cpu``."""
+    times: dict[str, list[float]] = {"torch": [], "onnx": [], "torch_cpu": [], "onnx_cpu": []}
     calls = {"torch": lambda: model(batch), "onnx": lambda: onnx(batch)}
     with torch.inference_mode():
         for fn in calls.values():
@@ -105,9 +109,10 @@ def latencies(model: Int2PlannerModel, onnx: OnnxModel, batch: FeatureBatch, rep
         for _ in range(rounds):
             for name, fn in calls.items():
                 for _ in range(per_round):
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.process_time()
                     fn()
                     times[name].append(time.perf_counter() - t)
+                    times[f"{name}_cpu"].append(time.process_time() - c)
     return times
 
 
@@ -131,12 +136,14 @@ def bench(name: str, loaded: LoadedModel, threads: list[int], repeats: int, roun
     for n in threads:
         torch.set_num_threads(n)
         rate = matmul_gflops()
+        cpu_rate = matmul_gflops(clock=time.process_time)
         onnx = OnnxModel(info.path, loaded.config, threads=n)
         err = float((onnx(batch).plans[-1] - ref).abs().max())
         times = latencies(model, onnx, batch, repeats, rounds)
         med = {k: statistics.median(v) * 1e3 for k, v in times.items()}
         best = {k: min(v) * 1e3 for k, v in times.items()}
         floor_ms = fl / (rate * 1e9) * 1e3
+        cpu_floor_ms = fl / (cpu_rate * 1e9) * 1e3
         res["threads"][str(n)] = {
             "matmul_gflops_per_s": rate,
             "floor_ms": floor_ms,
@@ -148,11 +155,20 @@ def bench(name: str, loaded: LoadedModel, threads: list[int], repeats: int, roun
             "torch_over_floor": med["torch"] / floor_ms,
             "onnx_over_floor": med["onnx"] / floor_ms,
             "max_plan_difference_m": err,
+            # the same in CPU time (what other processes on a shared machine do not inflate;
+            # the sum over threads, so with n > 1 threads n x the ideal wall time)
+            "cpu_matmul_gflops_per_s": cpu_rate,
+            "cpu_floor_ms": cpu_floor_ms,
+            "torch_cpu_ms_median": med["torch_cpu"],
+            "onnx_cpu_ms_median": med["onnx_cpu"],
+            "torch_cpu_over_cpu_floor": med["torch_cpu"] / cpu_floor_ms,
+            "onnx_cpu_over_cpu_floor": med["onnx_cpu"] / cpu_floor_ms,
         }
         print(
             f"{name:>8} threads {n}: torch {med['torch']:.2f} ms, onnx {med['onnx']:.2f} ms "
             f"(torch / onnx {med['torch'] / med['onnx']:.2f}x), floor {floor_ms:.2f} ms at "
-            f"{rate:.0f} GFLOP/s, plans differ by {err:.1e} m",
+            f"{rate:.0f} GFLOP/s, plans differ by {err:.1e} m; CPU time: torch {med['torch_cpu']:.2f} ms, "
+            f"onnx {med['onnx_cpu']:.2f} ms, floor {cpu_floor_ms:.2f} ms at {cpu_rate:.0f} GFLOP/s",
             flush=True,
         )
     return res

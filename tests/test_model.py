@@ -259,3 +259,38 @@ def test_standstill_ego_state_is_hidden_only_while_the_ego_stands(tmp_path):
             runs[mode] = planner.compute_trajectory(planner_input_from_scenario(sc)).poses
         same = "dropped" if hidden else "full"
         np.testing.assert_array_equal(runs["standstill"], runs[same], err_msg=f"{speed} m/s")
+
+
+def test_grouped_self_attention_is_the_per_group_self_attention():
+    """The decoder runs the ego's and the agents' queries through one ``self_part_split``: the same
+    values as ``self_part`` on each group (per-token work batched, attention per group)."""
+    from int2planner.model.layers import QueryDecoderLayer
+
+    torch.manual_seed(0)
+    layer = QueryDecoderLayer(32, 2, 64).eval()
+    B, nq, G, M, d = 2, 5, 3, 4, 32
+    content, pos = torch.randn(B, nq + G * M, d), torch.randn(B, nq + G * M, d)
+    mask = torch.rand(B, nq, generator=torch.Generator().manual_seed(1)) > 0.4
+    mask[:, 0] = True
+    with torch.no_grad():
+        got = layer.self_part_split(content, pos, nq, mask, M)
+        ego = layer.self_part(content[:, :nq], pos[:, :nq], mask)
+        agents = layer.self_part(content[:, nq:].reshape(B * G, M, d), pos[:, nq:].reshape(B * G, M, d), None)
+    torch.testing.assert_close(got, torch.cat([ego, agents.view(B, G * M, d)], 1), atol=1e-5, rtol=1e-5)
+
+
+def test_the_exports_explicit_attention_is_the_fused_kernel():
+    """The ONNX export writes attention as matmul + bias + softmax + matmul (fewer graph nodes):
+    the fused kernel's values wherever a query may attend some key."""
+    import torch.nn.functional as F  # noqa: N812
+
+    from int2planner.model.layers import _explicit_attention
+
+    g = torch.Generator().manual_seed(0)
+    q, k, v = (torch.randn(2, 4, n, 16, generator=g) for n in (7, 9, 9))
+    mask = torch.rand(2, 9, generator=g) > 0.5
+    mask[:, 3] = True
+    ref = F.scaled_dot_product_attention(q, k, v, attn_mask=mask[:, None, None])
+    torch.testing.assert_close(_explicit_attention(q, k, v, mask[:, None, None]), ref, atol=1e-5, rtol=1e-5)
+    bias = torch.where(mask[:, None, None], 0.0, -1e9)
+    torch.testing.assert_close(_explicit_attention(q, k, v, bias), ref, atol=1e-5, rtol=1e-5)

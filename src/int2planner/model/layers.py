@@ -24,6 +24,31 @@ def mlp(in_dim: int, hidden: int, out_dim: int, layers: int = 2) -> nn.Sequentia
     return nn.Sequential(*mods)
 
 
+def run_mlp(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``seq(x)`` for a Sequential of Linear / LayerNorm / ReLU / Dropout / nested Sequentials,
+    with the functional calls made directly (a small model's forward is bound by per-call
+    overhead: each module call costs a few microseconds of Python)."""
+    for m in seq:
+        if isinstance(m, nn.Linear):
+            x = F.linear(x, m.weight, m.bias)
+        elif isinstance(m, nn.LayerNorm):
+            x = F.layer_norm(x, m.normalized_shape, m.weight, m.bias, m.eps)
+        elif isinstance(m, nn.ReLU):
+            x = F.relu_(x) if m.inplace else F.relu(x)
+        elif isinstance(m, nn.Sequential):
+            x = run_mlp(m, x)
+        elif isinstance(m, nn.Dropout):
+            if m.training and m.p > 0:
+                x = m(x)
+        else:
+            x = m(x)
+    return x
+
+
+def _autocast_on(x: torch.Tensor) -> bool:
+    return torch.is_autocast_enabled(x.device.type)
+
+
 class PointNetEncoder(nn.Module):
     """Polylines -> tokens: a per-point MLP, then a max-pool over the valid points, then a linear.
 
@@ -41,12 +66,13 @@ class PointNetEncoder(nn.Module):
         """x (B, P, N, C), mask (B, P, N) -> tokens (B, P, d); polylines without points give 0."""
         B, P, N, C = x.shape
         idx = mask.reshape(-1).nonzero().squeeze(1)  # (n_valid,)
-        h = self.point_mlp(x.reshape(-1, C).index_select(0, idx) * self.input_scale)  # (n_valid, d)
+        h = run_mlp(self.point_mlp, x.reshape(-1, C).index_select(0, idx) * self.input_scale)  # (n_valid, d)
         d = h.shape[-1]
         full = h.new_full((B * P * N, d), NEG_FILL).index_copy(0, idx, h)
         pooled = full.view(B, P, N, d).amax(dim=2)  # (B, P, d)
         valid = mask.any(-1, keepdim=True)  # (B, P, 1)
-        return torch.where(valid, self.out(torch.where(valid, pooled, 0.0)), 0.0)
+        out = F.linear(F.relu(torch.where(valid, pooled, 0.0)), self.out[1].weight, self.out[1].bias)
+        return torch.where(valid, out, 0.0)
 
 
 class Attention(nn.Module):
@@ -87,25 +113,64 @@ class Attention(nn.Module):
     def forward(
         self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, key_mask: torch.Tensor | None
     ) -> torch.Tensor:
-        B, Lq, d = query.shape
-        Lk = key.shape[1]
-        h = self.heads
         q, k, v = self._project(query, key, value)
+        return F.linear(self.attend(q, k, v, key_mask), self.out_proj.weight, self.out_proj.bias)
+
+    def attend(
+        self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, key_mask: torch.Tensor | None
+    ) -> torch.Tensor:
+        """Projected q (B, Lq, d), k, v (B, Lk, d) -> the heads' outputs (B, Lq, d), before
+        ``out_proj``. ``key_mask`` (B, Lk) bool, or already (B, 1, 1, Lk)."""
+        B, Lq, d = q.shape
+        Lk = k.shape[1]
+        h = self.heads
         q = q.view(B, Lq, h, d // h).transpose(1, 2)  # (B, h, Lq, dh)
         k = k.view(B, Lk, h, d // h).transpose(1, 2)  # (B, h, Lk, dh)
         v = v.view(B, Lk, h, d // h).transpose(1, 2)
-        mask = None if key_mask is None else key_mask[:, None, None, :]  # (B, 1, 1, Lk)
-        # The attention itself runs in float32 even under bf16 autocast: the fused CPU kernel is
-        # faster in float32, and the softmax keeps its precision; the projections use bf16.
-        with torch.autocast(device_type=q.device.type, enabled=False):
-            out = F.scaled_dot_product_attention(
-                q.float(),
-                k.float(),
-                v.float(),
-                attn_mask=mask,
-                dropout_p=self.dropout if self.training else 0.0,
-            )  # (B, h, Lq, dh)
-        return self.out_proj(out.transpose(1, 2).reshape(B, Lq, d))
+        mask = key_mask if key_mask is None or key_mask.dim() == 4 else attention_mask(key_mask)
+        drop = self.dropout if self.training else 0.0
+        if torch.onnx.is_in_onnx_export() and not drop:
+            out = _explicit_attention(q, k, v, mask)
+        elif _autocast_on(q):
+            # The attention itself runs in float32 even under bf16 autocast: the fused CPU kernel
+            # is faster in float32, and the softmax keeps its precision; the projections use bf16.
+            with torch.autocast(device_type=q.device.type, enabled=False):
+                out = F.scaled_dot_product_attention(
+                    q.float(), k.float(), v.float(), attn_mask=mask, dropout_p=drop
+                )
+        else:
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=drop)  # (B, h, Lq, dh)
+        return out.transpose(1, 2).reshape(B, Lq, d)
+
+
+MASK_BIAS = -1e9  # added to the scores of keys that may not be attended (exp() of it is 0)
+
+
+def attention_mask(mask: torch.Tensor) -> torch.Tensor:
+    """A key mask (B, L) bool in the shape attention takes, (B, 1, 1, L): made once per forward
+    for all the layers that attend the same keys. In the ONNX export it is the additive bias
+    (0 / ``MASK_BIAS``), so that the graph converts it once, not in every layer."""
+    mask = mask[:, None, None]
+    if torch.onnx.is_in_onnx_export():
+        return torch.where(mask, 0.0, MASK_BIAS)
+    return mask
+
+
+def _explicit_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None
+) -> torch.Tensor:
+    """softmax(q k^T / sqrt(dh) + bias) v, q (B, h, Lq, dh), k, v (B, h, Lk, dh), mask bool or
+    an additive bias (B, 1, 1, Lk): the ONNX export's attention. The exporter's own lowering of
+    ``scaled_dot_product_attention`` takes about 16 graph nodes (shape arithmetic for k^T, both
+    inputs scaled, a NaN guard after the softmax), this one 6 (onnxruntime fuses the transpose
+    and the scale into its matmul); onnxruntime's time at these sizes goes mostly per node.
+    Same values as the fused kernel wherever a query may attend at least one key (always the
+    case here: the ego's context token, the ego's route token and at least one intention point
+    are always valid)."""
+    scores = torch.matmul(q * (q.shape[-1] ** -0.5), k.transpose(-1, -2))
+    if mask is not None:
+        scores = scores + (torch.where(mask, 0.0, MASK_BIAS) if mask.dtype == torch.bool else mask)
+    return torch.matmul(torch.softmax(scores, dim=-1), v)
 
 
 class FeedForward(nn.Module):
@@ -116,7 +181,11 @@ class FeedForward(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        return run_mlp(self.net, x)
+
+
+def _ln(norm: nn.LayerNorm, x: torch.Tensor) -> torch.Tensor:
+    return F.layer_norm(x, norm.normalized_shape, norm.weight, norm.bias, norm.eps)
 
 
 class SelfAttentionBlock(nn.Module):
@@ -130,10 +199,10 @@ class SelfAttentionBlock(nn.Module):
         self.ffn = FeedForward(d, ffn_dim, dropout)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """x (B, L, d), mask (B, L) -> (B, L, d)."""
-        y = self.norm1(x)
+        """x (B, L, d), mask (B, L) or (B, 1, 1, L) -> (B, L, d)."""
+        y = _ln(self.norm1, x)
         x = x + self.attn(y, y, y, mask)
-        return x + self.ffn(self.norm2(x))
+        return x + self.ffn(_ln(self.norm2, x))
 
 
 class QueryDecoderLayer(nn.Module):
@@ -160,16 +229,48 @@ class QueryDecoderLayer(nn.Module):
 
     def self_part(self, content: torch.Tensor, pos: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         """content, pos (G, Q, d) (G groups of Q queries), mask (G, Q) -> (G, Q, d)."""
-        y = self.norm_sa(content)
+        y = _ln(self.norm_sa, content)
         qk = y + pos
         return content + self.self_attn(qk, qk, y, mask)
+
+    def self_part_split(
+        self,
+        content: torch.Tensor,
+        pos: torch.Tensor,
+        first: int,
+        first_mask: torch.Tensor | None,
+        group: int,
+    ) -> torch.Tensor:
+        """:meth:`self_part` of two kinds of query groups in one tensor: content, pos
+        (B, first + G * group, d), where the ``first`` queries of each sample form one group
+        (key mask ``first_mask`` (B, first) or :func:`attention_mask`'s) and the rest ``G``
+        groups of ``group`` queries each (unmasked). The per-token work (norm, projections,
+        output projection) runs once over all queries; only the attention itself runs per kind.
+        Same result as :meth:`self_part` on the parts."""
+        B, L, d = content.shape
+        y = _ln(self.norm_sa, content)
+        qk = y + pos
+        a = self.self_attn
+        w, b = a.in_proj.weight, a.in_proj.bias
+        q, k = F.linear(qk, w[: 2 * d], b[: 2 * d]).split(d, dim=-1)
+        v = F.linear(y, w[2 * d :], b[2 * d :])
+        out = a.attend(q[:, :first], k[:, :first], v[:, :first], first_mask)  # (B, first, d)
+        if first < L:
+            rest = (L - first) // group
+
+            def grouped(t: torch.Tensor) -> torch.Tensor:
+                return t[:, first:].reshape(B * rest, group, d)
+
+            others = a.attend(grouped(q), grouped(k), grouped(v), None).view(B, L - first, d)
+            out = torch.cat([out, others], dim=1)
+        return content + F.linear(out, a.out_proj.weight, a.out_proj.bias)
 
     def cross_part(
         self, x: torch.Tensor, pos: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor
     ) -> torch.Tensor:
-        """x, pos (B, Q, d), memory (B, L, d), memory_mask (B, L) -> (B, Q, d)."""
-        x = x + self.cross_attn(self.norm_ca(x) + pos, memory, memory, memory_mask)
-        return x + self.ffn(self.norm_ffn(x))
+        """x, pos (B, Q, d), memory (B, L, d), memory_mask (B, L) or (B, 1, 1, L) -> (B, Q, d)."""
+        x = x + self.cross_attn(_ln(self.norm_ca, x) + pos, memory, memory, memory_mask)
+        return x + self.ffn(_ln(self.norm_ffn, x))
 
     def forward(
         self,

@@ -21,7 +21,15 @@ from int2planner.features.builder import EGO_ROW
 from int2planner.features.columns import AgentFeature, MapFeature, RouteFeature
 from int2planner.model.basis import bspline_basis
 from int2planner.model.config import Int2PlannerConfig
-from int2planner.model.layers import PointNetEncoder, QueryDecoderLayer, SelfAttentionBlock, mlp
+from int2planner.model.layers import (
+    PointNetEncoder,
+    QueryDecoderLayer,
+    SelfAttentionBlock,
+    _autocast_on,
+    attention_mask,
+    mlp,
+    run_mlp,
+)
 from int2planner.planners.base import DT_S
 
 MASKED_LOGIT = -1e9  # the confidence logit of a padded query
@@ -140,8 +148,9 @@ class Int2PlannerModel(nn.Module):
         lanes = self.map_encoder(batch.map_polylines, batch.map_mask)  # (B, Pm, d)
         tokens = torch.cat([agents, lanes], dim=1)
         mask = torch.cat([batch.agents_valid, batch.map_valid], dim=1)
+        mask4 = attention_mask(mask)  # (B, 1, 1, L): the attention's shape, made once
         for layer in self.context_layers:
-            tokens = layer(tokens, mask)  # query = key = value = the context tokens
+            tokens = layer(tokens, mask4)  # query = key = value = the context tokens
         return self.context_norm(tokens), mask
 
     def encode_route(self, batch: FeatureBatch, ego_token: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -150,8 +159,9 @@ class Int2PlannerModel(nn.Module):
         tokens = torch.cat([ego_token[:, None], route], dim=1)
         ones = torch.ones_like(batch.route_valid[:, :1])
         mask = torch.cat([ones, batch.route_valid], dim=1)
+        mask4 = attention_mask(mask)
         for layer in self.route_layers:
-            tokens = layer(tokens, mask)  # query = key = value = [ego token, route tokens]
+            tokens = layer(tokens, mask4)  # query = key = value = [ego token, route tokens]
         return self.route_norm(tokens), mask
 
     def forward(self, batch: FeatureBatch, all_iterations: bool | None = None) -> Int2PlannerOutput:
@@ -166,47 +176,50 @@ class Int2PlannerModel(nn.Module):
         ego_token = context[:, EGO_ROW]  # (B, d)
         if mc.route_embedding:
             route, route_mask = self.encode_route(batch, ego_token)
+            route_mask4 = attention_mask(route_mask)
 
         # Ego queries: Nq intention points (route or cluster).
         nq = batch.ego_intention.shape[1]
-        ego_pos = self.intention_mlp(batch.ego_intention * POSITION_SCALE)  # Q_g^EA (B, Nq, d)
+        ego_pos = run_mlp(self.intention_mlp, batch.ego_intention * POSITION_SCALE)  # Q_g^EA (B, Nq, d)
         ego_q = self.ego_query_embed[:nq][None] + self.ego_token_proj(ego_token)[:, None]  # (B, Nq, d)
         ego_mask = batch.ego_intention_valid  # (B, Nq)
+        context_mask4 = attention_mask(context_mask)  # (B, 1, 1, L), for every cross-attention
+        ego_mask4 = attention_mask(ego_mask)
 
-        # Other agents' queries: M cluster intention points each, rows 1..A-1.
+        # Other agents' queries: M cluster intention points each, rows 1..A-1. The ego's and the
+        # agents' queries travel as one tensor (B, Nq + A'M, d): every per-query operation runs
+        # once over all of them, only the self-attention runs per group (the ego's Nq queries,
+        # each agent's M).
         predict = mc.integrated_prediction and batch.agents.shape[1] > 1
+        M = 1
         if predict:
             agent_int = batch.agent_intention[:, EGO_ROW + 1 :]  # (B, A', M, 2)
             Ap, M = agent_int.shape[1], agent_int.shape[2]
-            agent_pos = self.intention_mlp(agent_int * POSITION_SCALE).view(B * Ap, M, -1)  # Q_g^SA
+            agent_pos = run_mlp(self.intention_mlp, agent_int * POSITION_SCALE)  # Q_g^SA (B, A', M, d)
             agent_tok = self.agent_token_proj(context[:, EGO_ROW + 1 : EGO_ROW + 1 + Ap])  # (B, A', d)
-            agent_q = (self.agent_query_embed[None, None] + agent_tok[:, :, None]).reshape(B * Ap, M, -1)
+            agent_q = self.agent_query_embed[None, None] + agent_tok[:, :, None]  # (B, A', M, d)
             pose = batch.agent_pose[:, EGO_ROW + 1 :]  # (B, A', 3)
             cos, sin = torch.cos(pose[..., 2])[..., None, None], torch.sin(pose[..., 2])[..., None, None]
-            pos_all = torch.cat([ego_pos, agent_pos.view(B, Ap * M, -1)], dim=1)  # (B, Nq + A'M, d)
+            pos = torch.cat([ego_pos, agent_pos.view(B, Ap * M, -1)], dim=1)  # (B, Nq + A'M, d)
+            q_all = torch.cat([ego_q, agent_q.view(B, Ap * M, -1)], dim=1)
+        else:
+            pos, q_all = ego_pos, ego_q
 
         plans, plan_logits, preds, pred_logits, plan_vel = [], [], [], [], []
+        fp32_heads = _autocast_on(q_all)
         for k in range(mc.iterations):
             layer = self.pred_layers[k]
-            # Prediction layer, self-attention within each agent's queries:
+            # Prediction layer, self-attention within the ego's queries and within each agent's:
             # query = key = content + Q_g, value = content.
-            ego_sa = layer.self_part(ego_q, ego_pos, ego_mask)  # (B, Nq, d)
-            if predict:
-                agent_sa = layer.self_part(agent_q, agent_pos, None).view(B, Ap * M, -1)
-                sa = torch.cat([ego_sa, agent_sa], dim=1)  # (B, Nq + A'M, d)
-                pos = pos_all
-            else:
-                sa, pos = ego_sa, ego_pos
+            sa = layer.self_part_split(q_all, pos, nq, ego_mask4, M)  # (B, Nq + A'M, d)
             # Cross-attention into C: query = self-attention output + Q_g, key = value = C.
-            q_all = layer.cross_part(sa, pos, context, context_mask)
-            ego_q = q_all[:, :nq]  # Q_k^EA
-            if predict:
-                agent_q = q_all[:, nq:].reshape(B * Ap, M, -1)  # Q_k^SA
+            q_all = layer.cross_part(sa, pos, context, context_mask4)
             if not (all_iterations or k == mc.iterations - 1):
                 continue
+            ego_q = q_all[:, :nq]  # Q_k^EA
             if predict:
-                with torch.autocast(device_type=agent_q.device.type, enabled=False):  # metres in fp32
-                    out = self.pred_heads[k](agent_q.float()).view(B, Ap, M, -1)
+                agent_q = q_all[:, nq:]  # Q_k^SA (B, A'M, d)
+                out = self._head(self.pred_heads[k], agent_q, fp32_heads).view(B, Ap, M, -1)
                 local = self._trajectory(out[..., :-1].reshape(B, Ap, M, self.num_coeffs, 2))  # own frame
                 x = cos * local[..., 0] - sin * local[..., 1] + pose[..., 0, None, None]
                 y = sin * local[..., 0] + cos * local[..., 1] + pose[..., 1, None, None]
@@ -217,14 +230,13 @@ class Int2PlannerModel(nn.Module):
             # key = value = R) giving the route content R_k; head on [Q_k^EA, R_k].
             ego_feat = self.ego_content_norm[k](ego_q)
             if mc.route_embedding:
-                r_k = self.plan_layers[k](ego_q, ego_pos, ego_mask, route, route_mask)  # (B, Nq, d)
+                r_k = self.plan_layers[k](ego_q, ego_pos, ego_mask4, route, route_mask4)  # (B, Nq, d)
                 ego_feat = torch.cat([ego_feat, self.route_content_norm[k](r_k)], dim=-1)
-            with torch.autocast(device_type=ego_feat.device.type, enabled=False):  # metres in fp32
-                out = self.plan_heads[k](ego_feat.float())  # (B, Nq, 2 Tf + 1)
+            out = self._head(self.plan_heads[k], ego_feat, fp32_heads)  # (B, Nq, 2 Tf + 1)
             coeffs = out[..., :-1].reshape(B, nq, self.num_coeffs, 2)
             plans.append(self._trajectory(coeffs))
             if mc.trajectory_basis:
-                plan_vel.append(torch.einsum("tc,...cd->...td", self.basis_vel, coeffs) * TRAJECTORY_UNIT_M)
+                plan_vel.append(torch.matmul(self.basis_vel, coeffs) * TRAJECTORY_UNIT_M)
             plan_logits.append(out[..., -1].masked_fill(~ego_mask, MASKED_LOGIT))
         return Int2PlannerOutput(
             plans=plans,
@@ -234,10 +246,18 @@ class Int2PlannerModel(nn.Module):
             plan_velocities=plan_vel if mc.trajectory_basis else None,
         )
 
+    @staticmethod
+    def _head(head: nn.Module, x: torch.Tensor, fp32: bool) -> torch.Tensor:
+        """An output head; in float32 under autocast (its outputs are metres)."""
+        if fp32:
+            with torch.autocast(device_type=x.device.type, enabled=False):
+                return run_mlp(head, x.float())
+        return run_mlp(head, x)
+
     def _trajectory(self, coeffs: torch.Tensor) -> torch.Tensor:
         """(..., Tf, 2) positions [m] from head outputs (..., Nc, 2): B-spline coefficients or points."""
         if self.config.model.trajectory_basis:
-            return torch.einsum("tc,...cd->...td", self.basis_pos, coeffs) * TRAJECTORY_UNIT_M
+            return torch.matmul(self.basis_pos, coeffs) * TRAJECTORY_UNIT_M  # (Tf, Nc) @ (..., Nc, 2)
         return coeffs * TRAJECTORY_UNIT_M
 
 
