@@ -166,3 +166,19 @@ done
 for set in random_s201 spider_s202 krems_s203; do
   python scripts/pdm_vs_idm.py "$RUNS/data/cl_$set" 20 nonreactive "$RUNS/pdm_vs_idm_v2" --step-budget-s 5 --save-episodes
 done
+
+# 11. 2026-12-17 (third session): Int2Planner* (docs/hybrid.md): the tuning runs on the first 10
+#     grid scenarios, then all 60 non-reactive and reactive (docs/results.md, "Int2Planner*")
+mkdir -p "$RUNS/hyb"
+for mode in nonreactive reactive; do
+  out="$RUNS/hyb/grid60_${mode}.json"
+  [ -f "$out" ] || int2planner simulate --data "$RUNS/data/cl_grid_s9" --planner int2planner_hybrid \
+    --mode "$mode" --step-budget-s 5 --quiet --out "$out"
+done
+OMP_NUM_THREADS=1 python benchmarks/bench_hybrid.py --data "$RUNS/data/cl_grid_s9"
+
+# 12. 2026-12-17: the paper's Table 1 on the mixed benchmark (benchmarks/splits/README.md builds
+#     runs/data/bench_mixed and the split files); resumable: run it again after an interruption
+python scripts/table1.py --data "$RUNS/data/bench_mixed" --val benchmarks/splits/val.json \
+  --hard benchmarks/splits/hard.json --out "$RUNS/table1" --splits hard --step-budget-s 5 \
+  --planners int2planner_hybrid pdm_closed int2planner idm log_replay
