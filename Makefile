@@ -1,5 +1,5 @@
 # Two commands do all the set-up on a fresh machine:
-#   make demo   # venv + install, then the main job on the embedded default (about 3 minutes on
+#   make demo   # venv + install, then the main job on the embedded default (about 5 minutes on
 #               # 2 cores): SUMO scenarios, the paper's Fig. 4 for one of them, open-loop evaluation
 #               # of the bundled Int2Planner against constant velocity and IDM, closed-loop
 #               # simulation of a few 15-s scenarios with Int2Planner and PDM-Closed, and an
