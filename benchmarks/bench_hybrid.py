@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import os
 import time
 from pathlib import Path
 
@@ -96,6 +96,16 @@ def bench_step(data: Path, scenarios: int, steps: int) -> dict:
     return out
 
 
+def _cpu_name() -> str:
+    """The CPU's model name as lscpu prints it (from /proc/cpuinfo)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+    except OSError:
+        names = []
+    return names[0] if names else "unknown"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, default=Path("runs/data/cl_grid_s9"))
@@ -105,9 +115,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/hybrid.json"))
     args = ap.parse_args()
     res = {
-        "machine": platform.processor() or platform.machine(),
+        "machine": _cpu_name(),
         "date": time.strftime("%Y-%m-%d"),
-        "load_average": list(np.round(np.array(__import__("os").getloadavg()), 2)),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
         "fit": bench_fit(args.problems),
         "step": bench_step(args.data, args.scenarios, args.steps),
     }

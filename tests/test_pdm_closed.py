@@ -12,7 +12,8 @@ from int2planner.dynamics import VehicleParams, state_from_kinematics
 from int2planner.metrics.closed_loop.mapgeom import map_geometry
 from int2planner.planners.base import initialization_for, planner_input_from_scenario
 from int2planner.planners.common import Path
-from int2planner.planners.pdm_closed import PDMClosedPlanner, _corners, _ego_accel, _start_lane
+from int2planner.planners.common import ego_accel as _ego_accel
+from int2planner.planners.pdm_closed import PDMClosedPlanner, _corners, _start_lane
 from int2planner.scenario.containers import Ragged
 from int2planner.scenario.types import AgentState, AgentType, AreaKind
 from scenes import scenario, straight

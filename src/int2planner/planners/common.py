@@ -179,6 +179,16 @@ def ego_kinematics(planner_input: PlannerInput) -> tuple[np.ndarray, float, floa
     return pose, speed, yaw_rate
 
 
+def ego_accel(planner_input: PlannerInput) -> float:
+    """The ego's acceleration over the last step [m/s^2] (0 without one): the closed loop's
+    tracker limits the jerk from it, so the proposals are simulated from it too."""
+    h, e, t = planner_input.history, planner_input.ego_index, planner_input.present
+    if t < 1 or not h.valid[e, t - 1]:
+        return 0.0
+    v = np.hypot(h.states[e, t - 1 :, AgentState.VX], h.states[e, t - 1 :, AgentState.VY])
+    return float((v[1] - v[0]) / DT_S)
+
+
 def ego_bicycle_state(planner_input: PlannerInput, params: VehicleParams) -> np.ndarray:
     """(1, 5) bicycle state of the ego now (steering angle from its yaw rate)."""
     pose, speed, yaw_rate = ego_kinematics(planner_input)

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass, field
-from pathlib import Path as FsPath
 
 import numpy as np
 
@@ -63,7 +62,7 @@ from int2planner.planners.base import (
     Predictions,
     Trajectory,
 )
-from int2planner.planners.common import Path, RoutePath, ego_kinematics, red_light_stops
+from int2planner.planners.common import Path, RoutePath, ego_accel, ego_kinematics, red_light_stops
 from int2planner.planners.int2planner import Int2Planner, Int2PlannerOutputs
 from int2planner.planners.pdm_closed import PDMClosedPlanner
 from int2planner.scenario.types import AgentState
@@ -291,12 +290,6 @@ class Int2PlannerHybrid(Planner):
         self.last_choice: int = -1
         self.last_outputs: Int2PlannerOutputs | None = None
 
-    @classmethod
-    def from_checkpoint(
-        cls, checkpoint: FsPath | str, config: HybridConfig | None = None, **model_kwargs
-    ) -> Int2PlannerHybrid:
-        return cls(Int2Planner(checkpoint, **model_kwargs), config)
-
     def initialize(self, initialization: PlannerInitialization) -> None:
         self._init = initialization
         self.model.initialize(initialization)
@@ -440,7 +433,7 @@ class Int2PlannerHybrid(Planner):
         centre = rp.path
         s_ego, d_ego = (float(x[0]) for x in centre.project(pose[:2]))
         h_ref = float(centre.interpolate(np.array([s_ego]))[0, 2])
-        accel0 = _ego_accel(planner_input)
+        accel0 = ego_accel(planner_input)
         steps = out.plans.shape[1]
         agents = self._agent_boxes(planner_input, out, steps)
         red = self._red_light_bound(rp, s_ego, speed, planner_input, ego_len)
@@ -617,12 +610,3 @@ def _poses_on(centre: Path, s: np.ndarray, d: np.ndarray) -> np.ndarray:
     dd = np.diff(np.concatenate([[d[0]], d]))
     slope = np.where(ds > 0.02, np.arctan2(dd, np.maximum(ds, 1e-9)), 0.0)
     return np.concatenate([xy, wrap_angle(ref[:, 2] + slope)[:, None]], axis=1)
-
-
-def _ego_accel(planner_input: PlannerInput) -> float:
-    """The ego's acceleration over the last step [m/s^2] (0 without one)."""
-    hist, e, t = planner_input.history, planner_input.ego_index, planner_input.present
-    if t < 1 or not hist.valid[e, t - 1]:
-        return 0.0
-    v = np.hypot(hist.states[e, t - 1 :, AgentState.VX], hist.states[e, t - 1 :, AgentState.VY])
-    return float((v[1] - v[0]) / DT_S)

@@ -49,6 +49,7 @@ from int2planner.planners.common import (
     IDMParams,
     Path,
     RoutePath,
+    ego_accel,
     ego_kinematics,
     idm_rollout,
     lanes_path,
@@ -111,16 +112,6 @@ class ProposalScores:
 _CLIP_MARGIN_M = 2.0  # the drivable area is clipped to the corners' bounding box plus this
 _START_TIE_M = 0.5  # a primary-route lane this close to the nearest route lane starts the centreline
 _DRIVABLE_SLACK_M = 0.05  # when every proposal leaves the drivable area: those this close to the best
-
-
-def _ego_accel(planner_input: PlannerInput) -> float:
-    """The ego's acceleration over the last step [m/s^2] (0 without one): the closed loop's
-    tracker limits the jerk from it, so the proposals are simulated from it too."""
-    h, e, t = planner_input.history, planner_input.ego_index, planner_input.present
-    if t < 1 or not h.valid[e, t - 1]:
-        return 0.0
-    v = np.hypot(h.states[e, t - 1 :, AgentState.VX], h.states[e, t - 1 :, AgentState.VY])
-    return float((v[1] - v[0]) / DT_S)
 
 
 def _start_lane(cand: np.ndarray, dist: np.ndarray, primary: np.ndarray) -> int:
@@ -246,7 +237,7 @@ class PDMClosedPlanner(Planner):
             s0, np.full(p_total, speed), v_target, obs_s_b, obs_v_b, cfg.plan_steps, cfg.idm
         )
         refs = np.stack([paths[path_of[k]].interpolate(s_roll[k]) for k in range(p_total)])  # (P, 80, 3)
-        accel0 = _ego_accel(planner_input)
+        accel0 = ego_accel(planner_input)
         self._accel0 = accel0
         states = track(
             np.repeat(state0, p_total, 0),
