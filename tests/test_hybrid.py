@@ -215,14 +215,16 @@ def test_registry_builds_the_hybrid_on_the_bundled_checkpoint():
 
 
 @pytest.mark.sumo
-def test_hybrid_with_the_bundled_model_drives_a_sumo_scenario(tmp_path):
-    ds = tmp_path / "ds"
-    args = ["generate", "--out", str(ds), "--network", "grid", "--seed", "4", "--scenarios", "1"]
-    args += ["--horizon-s", "15", "--grid-size", "3", "--warmup-s", "40", "--record-s", "60", "--quiet"]
-    assert main(args) == 0
+def test_hybrid_with_the_bundled_model_drives_a_sumo_scenario(tiny_cl_ds, tmp_path):
+    ds = tiny_cl_ds
     out = tmp_path / "h.json"
     sim = ["simulate", "--data", str(ds), "--planner", "int2planner_hybrid", "--mode", "nonreactive"]
-    assert main([*sim, "--out", str(out), "--max-steps", "40", "--step-budget-s", "10", "--quiet"]) == 0
+    assert (
+        main(
+            [*sim, "--out", str(out), "--max-steps", "40", "--step-budget-s", "10", "--limit", "1", "--quiet"]
+        )
+        == 0
+    )
     r = json.loads(out.read_text())
     assert r["failed"] == [] and r["per_scenario"][0]["steps"] == 40
     assert r["metrics"]["no_ego_at_fault_collisions"] == 1.0

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pytest
 
-from int2planner.cli import main as cli
 from int2planner.store import Dataset
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "table1.py"
@@ -22,11 +21,8 @@ def _table1():
 
 
 @pytest.mark.sumo
-def test_table1_scores_each_split_and_resumes(tmp_path):
-    ds = tmp_path / "ds"
-    args = ["generate", "--out", str(ds), "--network", "grid", "--seed", "4", "--scenarios", "2"]
-    args += ["--horizon-s", "15", "--grid-size", "3", "--warmup-s", "40", "--record-s", "60", "--quiet"]
-    assert cli(args) == 0
+def test_table1_scores_each_split_and_resumes(tiny_cl_ds, tmp_path):
+    ds = tiny_cl_ds
     ids = Dataset(ds).ids()
     val, hard = tmp_path / "val.json", tmp_path / "hard.json"
     val.write_text(json.dumps({"kind": "val", "scenarios": ids}))
