@@ -3,12 +3,13 @@ hard splits, per planner (docs/results.md, "Table 1").
 
     python scripts/table1.py --data runs/data/bench_mixed --val benchmarks/splits/val.json \
         --hard benchmarks/splits/hard.json --out runs/table1 [--planners ...] [--workers 2] \
-        [--ray local] [--step-budget-s 1.0] [--splits val hard]
+        [--ray local] [--step-budget-s 1.0] [--splits val hard] [--checkpoint RUN]
 
 - closed loop: one ``int2planner simulate`` per planner and mode over the union of the splits'
   scenarios (the hard split is a subset of val, so each scenario is simulated once), results in
   OUT/<planner>_<mode>.json. ``simulate`` resumes from its sidecar, so a killed run continues
-  where it stopped when the same command is run again; finished results are reused;
+  where it stopped when the same command is run again; finished results are reused, and one
+  that lacks scenarios of a split added later is resumed for those alone;
 - open loop: ``evaluate``'s OLS of each planner on each split's scenarios at their present,
   OUT/<planner>_ol_<split>.json;
 - the table, in OUT/table1.md and OUT/table1.json: every score is a mean over all the split's
@@ -29,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from int2planner.metrics.evaluate import evaluate_planner
-from int2planner.planners.registry import make_planner
+from int2planner.planners.registry import LEARNED, make_planner
+from int2planner.simulation.runner import sidecar_path
 from int2planner.simulation.splits import network_type, read_split
 from int2planner.store import Dataset
 
@@ -37,7 +39,49 @@ PLANNERS = ("log_replay", "idm", "pdm_closed", "int2planner", "int2planner_hybri
 MODES = ("nonreactive", "reactive")
 
 
+def _settings(args: argparse.Namespace, planner: str, mode: str) -> dict[str, Any]:
+    """The settings a result of this run has (``simulate``'s resume header)."""
+    return {
+        "data": str(args.data.resolve()),
+        "planner": planner,
+        "checkpoint": args.checkpoint if planner in LEARNED else None,
+        "mode": mode,
+        "max_steps": args.max_steps,
+        "step_budget_s": args.step_budget_s,
+        "threads": 1,
+    }
+
+
+def _reopen(out: Path, ids: list[str], settings: dict[str, Any]) -> None:
+    """A finished result is reused only if it was made with ``settings``; one that lacks some of
+    ``ids`` (a split was added) becomes the sidecar of a resumed ``simulate``: its scenarios are
+    kept, only the missing ones are run."""
+    result = json.loads(out.read_text())
+    made = {k: result.get("settings", {}).get(k) for k in settings}
+    if made != settings:
+        diff = ", ".join(
+            f"{k} {made[k]!r} (asked: {settings[k]!r})" for k in settings if made[k] != settings[k]
+        )
+        raise SystemExit(
+            f"table1: {out} was made with other settings: {diff}; delete it or use another --out"
+        )
+    have = {e["id"] for e in result.get("per_scenario", [])} | {e["id"] for e in result.get("failed", [])}
+    if set(ids) <= have:
+        return
+    side = sidecar_path(out)
+    if side.exists():
+        raise SystemExit(f"table1: both {out} and {side} exist; delete one")
+    header = {k: v for k, v in result["settings"].items() if k not in ("workers", "ray")}  # runtime too
+    lines = [{"header": header}, *result.get("per_scenario", []), *result.get("failed", [])]
+    tmp = side.with_name(side.name + ".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in lines))
+    tmp.replace(side)
+    out.unlink()
+
+
 def _simulate(args: argparse.Namespace, planner: str, mode: str, split: Path, out: Path) -> dict[str, Any]:
+    if out.exists():
+        _reopen(out, json.loads(split.read_text())["scenarios"], _settings(args, planner, mode))
     if not out.exists():
         cmd = [sys.executable, "-m", "int2planner.cli", "simulate", "--data", str(args.data)]
         cmd += ["--planner", planner, "--mode", mode, "--split", str(split), "--out", str(out), "--quiet"]
@@ -50,6 +94,8 @@ def _simulate(args: argparse.Namespace, planner: str, mode: str, split: Path, ou
             str(args.max_steps),
         ]
         cmd += ["--ray", args.ray] if args.ray else ["--workers", str(args.workers)]
+        if args.checkpoint and planner in LEARNED:
+            cmd += ["--checkpoint", args.checkpoint]
         t0 = time.perf_counter()
         rc = subprocess.run(cmd).returncode
         if rc not in (0, 1):  # 1: every scenario failed, the result is still written
@@ -58,9 +104,10 @@ def _simulate(args: argparse.Namespace, planner: str, mode: str, split: Path, ou
     return json.loads(out.read_text())
 
 
-def _open_loop(ds: Dataset, planner: str, ids: list[str], out: Path) -> float:
+def _open_loop(ds: Dataset, planner: str, ids: list[str], out: Path, checkpoint: str | None) -> float:
     if not out.exists():
-        res = evaluate_planner((ds.get(i) for i in ids), make_planner(planner), planner, total=len(ids))
+        made = make_planner(planner, checkpoint if planner in LEARNED else None)
+        res = evaluate_planner((ds.get(i) for i in ids), made, planner, total=len(ids))
         out.write_text(json.dumps(res, indent=1))
     return float(json.loads(out.read_text())["ols"])
 
@@ -98,6 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ray", default=None)
     ap.add_argument("--step-budget-s", type=float, default=1.0)
     ap.add_argument("--max-steps", type=int, default=150, help="planner steps per scenario (150 = 15 s)")
+    ap.add_argument("--checkpoint", default=None, help="weights of the learned planners (default: bundled)")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     splits = {name: list(read_split(getattr(args, name))) for name in args.splits}
@@ -113,7 +161,9 @@ def main(argv: list[str] | None = None) -> None:
         }
         rows[planner] = {}
         for name, ids in splits.items():
-            row: dict[str, Any] = {"OL": _open_loop(ds, planner, ids, args.out / f"{planner}_ol_{name}.json")}
+            row: dict[str, Any] = {
+                "OL": _open_loop(ds, planner, ids, args.out / f"{planner}_ol_{name}.json", args.checkpoint)
+            }
             for m, key in (("nonreactive", "NR-CL"), ("reactive", "R-CL")):
                 if m in cl:
                     row[key], row[f"{key} failed"], row[f"{key} by network"] = _closed_loop(cl[m], ids)

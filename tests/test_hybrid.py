@@ -266,3 +266,29 @@ def test_a_crossing_agent_counts_by_the_likelihood_of_its_colliding_modes(p_cros
         assert traj.xy[:, 0].max() < side and p.last_candidates[p.last_choice].collision_free
     else:  # 0.22 < collision_mass (0.3): the learned plan is kept
         np.testing.assert_allclose(traj.xy[-1, 0], 16.0 + 64.0, atol=0.5)
+
+
+def test_a_follower_predicted_to_drive_through_the_ego_does_not_hold_it_back():
+    # the ego stands at x = 16 m and its plan drives off at 1.5 m/s^2; the car 8 m behind is
+    # predicted to drive on at 8 m/s, through the ego (predictions do not know the ego is there).
+    # It is behind in the ego's lane now, so it is the follower's to yield: no bound, the plan
+    # goes (before, the follower's predicted boxes ahead of the ego held it at x = 16 m)
+    sc = scenario(straight(16.0, 0.0, 0.0), others=[_stopped(8.0)])
+    t = (np.arange(T) + 1) * 0.1
+    plan = np.stack([16.0 + 0.75 * t**2, np.zeros(T)], axis=1)[None]
+    pred = np.zeros((1, 1, T, 2))
+    pred[..., 0] = 8.0 + 8.0 * t
+    model = ScriptedModel(plan, predictions=pred, pred_scores=[[1.0]], agents=[1])
+    keep = HybridConfig(remove_start_delay=False)  # the plan as it is, to compare with
+    p, traj = _run(sc, model, keep)
+    _, alone = _run(scenario(straight(16.0, 0.0, 0.0)), ScriptedModel(plan), keep)  # no other car
+    np.testing.assert_allclose(traj.xy, alone.xy, atol=1e-9)
+    assert abs(traj.xy[-1, 0] - plan[0, -1, 0]) < 2.0
+    assert not p.last_candidates[p.last_choice].capped.any()
+    # the same car 8 m ahead, predicted to drive on more slowly than the plan: it bounds the ego
+    sc = scenario(straight(16.0, 0.0, 0.0), others=[_stopped(24.0)])
+    pred[..., 0] = 24.0 + 3.0 * t
+    model = ScriptedModel(plan, predictions=pred, pred_scores=[[1.0]], agents=[1])
+    p, traj = _run(sc, model, keep)
+    assert traj.xy[-1, 0] <= pred[0, 0, -1, 0] - CAR_L / 2 - EGO_L / 2 - 0.5 + 1e-6
+    assert p.last_candidates[p.last_choice].capped.any()

@@ -387,6 +387,14 @@ class Int2PlannerHybrid(Planner):
         s_lo = s_a - lon_ext - 0.5 * ego_len
         s_hi = s_a + lon_ext + 0.5 * ego_len
         ahead = s_lo > s_ego  # an interval that holds the ego now is not its to avoid by braking
+        # an agent behind the ego in its corridor now (a follower) reaches the space ahead only
+        # through the ego: it is the follower's to yield, as nuPlan's at-fault rule says, not a
+        # bound (a follower predicted to drive on kept a standing ego stuck: docs/hybrid.md)
+        s_now, lat_now = centre.project(agents[:, 0, :2])
+        behind_now = (s_now < s_ego) & (
+            np.abs(lat_now - target_d[0]) <= lat_ext[:, 0] + 0.5 * ego_wid + cfg.corridor_margin_m
+        )
+        ahead &= ~behind_now[:, None]
         # agents going the ego's way (leaders, mergers); crossing and oncoming ones are left to the
         # exact 2-D check, which the interval's box-extent approximation overstates for them
         aligned = np.abs(dh) < cfg.aligned_angle_rad
@@ -565,15 +573,19 @@ class Int2PlannerHybrid(Planner):
             return np.inf, -1
         hit = boxes_overlap(_boxes_corners(ego)[None], agent_corners)  # (K, T)
         hit &= ~overlapping_now[:, None]
-        moving = np.diff(np.concatenate([[s_ego], s])) > 0.005
-        hit &= moving[None]
         if not hit.any():
             return np.inf, -1
         axle = ego[:, :2] - REAR_AXLE_TO_CENTER_FRACTION * ego_len * np.stack(
             [np.cos(ego[:, 2]), np.sin(ego[:, 2])], axis=-1
         )
         ang = relative_angle(axle[None], ego[None, :, 2], agents[..., :2])  # (K, T)
-        hit &= ang <= BEHIND_ANGLE_RAD
+        # who is responsible is decided where a contact begins (as nuPlan's at-fault rule does): a
+        # box that first touches the ego from behind is the follower's, also once it is alongside
+        onset = np.argmax(hit, axis=1)
+        from_behind = ang[np.arange(len(hit)), onset] > BEHIND_ANGLE_RAD
+        hit &= ~from_behind[:, None]
+        moving = np.diff(np.concatenate([[s_ego], s])) > 0.005
+        hit &= moving[None]
         hits = hit.any(axis=1)
         if not hits.any():
             return np.inf, -1
