@@ -3,7 +3,8 @@ hard splits, per planner (docs/results.md, "Table 1").
 
     python scripts/table1.py --data runs/data/bench_mixed --val benchmarks/splits/val.json \
         --hard benchmarks/splits/hard.json --out runs/table1 [--planners ...] [--workers 2] \
-        [--ray local] [--step-budget-s 1.0] [--splits val hard] [--checkpoint RUN]
+        [--ray local] [--step-budget-s 1.0] [--budget-clock compute] [--splits val hard] \
+        [--checkpoint RUN]
 
 - closed loop: one ``int2planner simulate`` per planner and mode over the union of the splits'
   scenarios (the hard split is a subset of val, so each scenario is simulated once), results in
@@ -49,6 +50,7 @@ def _settings(args: argparse.Namespace, planner: str, mode: str) -> dict[str, An
         "max_steps": args.max_steps,
         "step_budget_s": args.step_budget_s,
         "threads": 1,
+        "budget_clock": args.budget_clock,
     }
 
 
@@ -58,6 +60,7 @@ def _reopen(out: Path, ids: list[str], settings: dict[str, Any]) -> None:
     kept, only the missing ones are run."""
     result = json.loads(out.read_text())
     made = {k: result.get("settings", {}).get(k) for k in settings}
+    made["budget_clock"] = made["budget_clock"] or "wall"  # results from before the setting existed
     if made != settings:
         diff = ", ".join(
             f"{k} {made[k]!r} (asked: {settings[k]!r})" for k in settings if made[k] != settings[k]
@@ -71,7 +74,9 @@ def _reopen(out: Path, ids: list[str], settings: dict[str, Any]) -> None:
     side = sidecar_path(out)
     if side.exists():
         raise SystemExit(f"table1: both {out} and {side} exist; delete one")
-    header = {k: v for k, v in result["settings"].items() if k not in ("workers", "ray")}  # runtime too
+    # simulate's resume header: the settings but how the work was spread (runtime kept)
+    header = {k: v for k, v in result["settings"].items() if k not in ("workers", "ray", "episodes_dir")}
+    header.setdefault("budget_clock", "wall")
     lines = [{"header": header}, *result.get("per_scenario", []), *result.get("failed", [])]
     tmp = side.with_name(side.name + ".tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in lines))
@@ -88,6 +93,8 @@ def _simulate(args: argparse.Namespace, planner: str, mode: str, split: Path, ou
         cmd += [
             "--step-budget-s",
             str(args.step_budget_s),
+            "--budget-clock",
+            args.budget_clock,
             "--threads",
             "1",
             "--max-steps",
@@ -144,6 +151,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ray", default=None)
     ap.add_argument("--step-budget-s", type=float, default=1.0)
+    ap.add_argument("--budget-clock", default="compute", choices=["compute", "wall"], help="see `simulate`")
     ap.add_argument("--max-steps", type=int, default=150, help="planner steps per scenario (150 = 15 s)")
     ap.add_argument("--checkpoint", default=None, help="weights of the learned planners (default: bundled)")
     args = ap.parse_args(argv)

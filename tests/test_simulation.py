@@ -66,6 +66,18 @@ class EmptyPlanner(RaisingPlanner):
 
 
 class SlowPlanner(LogReplayPlanner):
+    """Computes for 0.06 s of CPU time per step."""
+
+    def compute_trajectory(self, planner_input) -> Trajectory:
+        t = time.process_time()
+        while time.process_time() - t < 0.06:
+            pass
+        return super().compute_trajectory(planner_input)
+
+
+class WaitingPlanner(LogReplayPlanner):
+    """Waits 0.06 s per step without computing (what a starved process looks like from outside)."""
+
     def compute_trajectory(self, planner_input) -> Trajectory:
         time.sleep(0.06)
         return super().compute_trajectory(planner_input)
@@ -161,6 +173,21 @@ def test_failing_planner_is_recorded(cl_ds, tmp_path, planner, reason):
     assert r["scenarios"] == 1 and r["score"] == 0.0 and r["per_scenario"] == []
     (f,) = r["failed"]
     assert f["error"].startswith("planner:") and reason in f["error"], f
+
+
+@pytest.mark.parametrize(("clock", "fails"), [("wall", True), ("compute", False)])
+def test_the_budget_clock_tells_a_waiting_planner_from_a_slow_one(cl_ds, tmp_path, clock, fails):
+    # 0.06 s of waiting per step against a 0.05 s budget: over it in wall time (nuPlan's rule), within
+    # it in compute time (min of wall and CPU time), which a starved process on a shared machine
+    # does not fail; SlowPlanner's 0.06 s of computing fails either way (test above, default clock)
+    extra = ["--limit", "1", "--max-steps", "5", "--step-budget-s", "0.05", "--budget-clock", clock]
+    r = _run(
+        cl_ds, tmp_path / "w.json", planner="test_simulation:WaitingPlanner", extra=extra, code=int(fails)
+    )
+    assert len(r["failed"]) == int(fails)
+    if fails:
+        assert "(wall time), over the budget" in r["failed"][0]["error"]
+    assert r["settings"]["budget_clock"] == clock
 
 
 def test_progress_bar_counts_scenarios_with_the_running_score(cl_ds, tmp_path, capsys):

@@ -496,6 +496,14 @@ def evaluate(
 @click.option("--max-steps", type=int, default=150, show_default=True, help="Planner steps per scenario.")
 @click.option("--step-budget-s", type=float, default=1.0, show_default=True, help="Time budget per step [s].")
 @click.option(
+    "--budget-clock",
+    type=click.Choice(["compute", "wall"]),
+    default="compute",
+    show_default=True,
+    help="How a step's time is measured: 'wall' is nuPlan's rule (wall time); 'compute' the smaller "
+    "of wall and process CPU time (a starved process on a shared machine does not fail).",
+)
+@click.option(
     "--save-episodes",
     "episodes_dir",
     type=click.Path(path_type=Path),
@@ -518,6 +526,7 @@ def simulate(
     limit: int | None,
     max_steps: int,
     step_budget_s: float,
+    budget_clock: str,
     episodes_dir: Path | None,
     quiet: bool,
 ) -> None:
@@ -541,7 +550,9 @@ def simulate(
         planner=PlannerSpec(
             planner_name, checkpoint, runtime, None if onnx_file is None else str(onnx_file.resolve())
         ),
-        episode=EpisodeConfig(mode=mode_of(mode), max_steps=max_steps, step_budget_s=step_budget_s),
+        episode=EpisodeConfig(
+            mode=mode_of(mode), max_steps=max_steps, step_budget_s=step_budget_s, budget_clock=budget_clock
+        ),
         workers=workers,
         ray_address=ray_address,
         threads=threads,

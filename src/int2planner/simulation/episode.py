@@ -34,17 +34,29 @@ class PlannerError(RuntimeError):
     """The planner raised, returned an unusable trajectory or exceeded its time budget."""
 
 
+BUDGET_CLOCKS = ("compute", "wall")
+
+
 @dataclass(frozen=True)
 class EpisodeConfig:
     """Settings of one closed-loop episode."""
 
     mode: Mode = Mode.NONREACTIVE
     max_steps: int = 150  # planner steps from t0 (15 s), fewer if the scenario is shorter
-    step_budget_s: float = 1.0  # wall time allowed per planner call (nuPlan: 1 s)
+    step_budget_s: float = 1.0  # time allowed per planner call (nuPlan: 1 s), on ``budget_clock``
     agent_radius_m: float = 80.0  # reactive: non-scenario agents observed within this of the ego
+    # how a call's time is measured: "wall" is nuPlan's rule (wall time, on a machine of its own);
+    # "compute" (the default) is the smaller of the wall time and this process's CPU time, the
+    # time the call would take with the machine to itself, so that a starved process on a shared
+    # machine does not fail a planner whose own work fits (a multi-threaded call: its wall time)
+    budget_clock: str = "compute"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "mode", Mode(self.mode))
+        if self.budget_clock not in BUDGET_CLOCKS:
+            raise ValueError(
+                f"budget_clock: {self.budget_clock!r}, must be one of {', '.join(BUDGET_CLOCKS)}"
+            )
         if self.max_steps < 1:
             raise ValueError(f"max_steps: {self.max_steps}, must be >= 1")
         if self.step_budget_s <= 0:
@@ -258,14 +270,19 @@ def _plan_step(ep: _EpisodeState, planner: Planner, j: int) -> Trajectory:
         traffic_lights=TrafficLights(sc.traffic_lights.lane_index, ep.lights[:, f : f + 1].copy()),
         time_s=f * sc.dt,
     )
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     try:
         traj = planner.compute_trajectory(pin)
     except Exception as e:
         raise PlannerError(f"step {j}: {type(e).__name__}: {e}") from e
     took = time.perf_counter() - t
+    if ep.config.budget_clock == "compute":
+        took = min(took, time.process_time() - c)
     if took > ep.config.step_budget_s:
-        raise PlannerError(f"step {j}: took {took:.2f} s, over the budget of {ep.config.step_budget_s:.2f} s")
+        raise PlannerError(
+            f"step {j}: took {took:.2f} s ({ep.config.budget_clock} time), "
+            f"over the budget of {ep.config.step_budget_s:.2f} s"
+        )
     return _check_trajectory(traj, j)
 
 

@@ -116,6 +116,7 @@ class SimulateConfig:
             "mode": str(self.episode.mode),
             "max_steps": self.episode.max_steps,
             "step_budget_s": self.episode.step_budget_s,
+            "budget_clock": self.episode.budget_clock,
             "threads": self.threads,
             # plans differ in the last bits between runtimes; torch runs keep their old header
             **({"runtime": self.planner.runtime} if self.planner.runtime != "torch" else {}),
