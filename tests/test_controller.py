@@ -219,3 +219,40 @@ def test_hard_braking_is_kept_by_the_fit():
     out = track(_state(v=12.0), np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None], 60)
     assert abs(out[0, -1, E.X] - 14.4) < 0.3
     assert out[0, -1, E.SPEED] < 0.05
+
+
+@pytest.mark.parametrize(
+    ("v0", "a0", "jerk"), [(0.5, 0.0, 0.5), (0.0, 0.0, 1.0), (10.0, -3.0, 0.0), (8.0, 1.0, -0.6)]
+)
+def test_the_fit_reads_a_plans_present_speed_and_acceleration_exactly(v0, a0, jerk):
+    # row 0, which the tracker reads, and the present derived from it (0.1 s before): exact on
+    # polynomials up to constant jerk. Before (a jerk penalty, derivatives at the fit's edge) the
+    # gentle start from 0.5 m/s read 0.42 m/s now and the -3 m/s^2 stop -1.5 m/s^2
+    t = np.arange(1, 81) * DT
+    x = v0 * t + 0.5 * a0 * t**2 + jerk * t**3 / 6
+    prof = fit_reference(np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None])
+    k = slice(0, 60)  # the plan's end is an edge of the fit, its start no longer is
+    # central differences of a cubic: exact but for jerk x dt^2 / 6 (1.7e-3 m/s at 1 m/s^3)
+    np.testing.assert_allclose(prof.speed[0, k], (v0 + a0 * t + 0.5 * jerk * t**2)[k], atol=2e-3)
+    np.testing.assert_allclose(prof.accel[0, k], (a0 + jerk * t)[k], atol=1e-4)
+
+
+def test_a_slow_ego_replanned_every_step_follows_a_gently_accelerating_plan():
+    # receding horizon: every 0.1 s a new plan from the ego's present speed and acceleration that
+    # ramps the acceleration up at 0.5 m/s^3 (a jerk-limited start, as Int2Planner*'s fit makes).
+    # The ego must speed up as the plans say, not creep at its present speed (it did: 0.50 ->
+    # 0.52 m/s in 4 s, the tracker reading each plan's present speed 0.08 m/s too low)
+    t = np.arange(1, 81) * DT
+    model = KinematicBicycle(VehicleParams())
+    tracker = LQRTracker()
+    state, accel = _state(v=0.5), 0.0
+    for _ in range(40):
+        v0 = state[0, E.SPEED]
+        x = state[0, E.X] + v0 * t + 0.5 * accel * t**2 + 0.5 * t**3 / 6
+        ref = np.stack([x, np.zeros_like(x), np.zeros_like(x)], -1)[None]
+        cmd, steer_rate = tracker.control(state, ref)
+        applied = model.limit_accel(cmd, np.array([accel]), DT)
+        state = model.step(state, applied, steer_rate, DT)
+        accel = float(applied[0])
+    # the plans' own law from 0.5 m/s for 4 s: 0.5 + 0.25 x 4^2 = 4.5 m/s
+    assert state[0, E.SPEED] > 3.5

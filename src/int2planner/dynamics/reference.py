@@ -6,8 +6,12 @@ headings differenced over 0.1 s swing by degrees. As nuPlan's LQR tracker does
 (``get_velocity_curvature_profiles_with_derivatives_from_poses``), the profiles here come from
 regularised least-squares fits instead, each a linear solve:
 
-1. positions: ``min sum |p_hat - p|^2 + jerk_penalty * sum |d^3 p_hat / dt^3|^2`` (a Whittaker
-   smoother with a jerk penalty; polynomials up to constant acceleration pass unchanged);
+1. positions: ``min sum |p_hat - p|^2 + snap_penalty * sum |d^4 p_hat / dt^4|^2`` (a Whittaker
+   smoother with a snap penalty; polynomials up to constant jerk pass unchanged), continued one
+   second before the plan's first row (no data there), so that row 0, which the tracker reads,
+   is inside the fit: a jerk penalty, or derivatives taken at the fit's edge, read a plan that
+   speeds up gently from 0.5 m/s as 0.08 m/s slower than it is and a -3 m/s^2 stop as
+   -1.5 m/s^2 (docs/closed_loop.md §8);
 2. headings: the direction of the smoothed path while the plan moves forwards (above
    ``path_heading_speed``; the plan's own headings when it stands or creeps), unwrapped and
    smoothed with ``heading_penalty * sum |d^2 h / dt^2|^2``;
@@ -33,14 +37,14 @@ DT_S = 0.1
 
 @dataclass(frozen=True)
 class ReferenceFitConfig:
-    """Penalties of the fits (see the module docstring); larger is smoother. ``jerk_penalty``
-    [s^6] sets the positions' cut-off at ``jerk_penalty^(-1/6)`` rad/s (0.5 Hz for 1e-3), so
+    """Penalties of the fits (see the module docstring); larger is smoother. ``snap_penalty``
+    [s^8] sets the positions' cut-off at ``snap_penalty^(-1/8)`` rad/s (0.33 Hz for 3e-3), so
     decimetres of 10 Hz jitter vanish while a 5 m/s^2 stop keeps its place within 0.3 m
     (tests/test_controller.py); ``heading_penalty`` [s^4] likewise for headings;
     ``curvature_rate_penalty`` [s^2 / m^2 ... relative to (v dt)^2] smooths curvature where the
     plan is slow."""
 
-    jerk_penalty: float = 1e-3
+    snap_penalty: float = 3e-3
     heading_penalty: float = 2e-4
     curvature_rate_penalty: float = 1e-2
     curvature_ridge: float = 1e-4
@@ -48,7 +52,7 @@ class ReferenceFitConfig:
     dt: float = DT_S
 
     def __post_init__(self) -> None:
-        for name in ("jerk_penalty", "heading_penalty", "curvature_rate_penalty", "curvature_ridge"):
+        for name in ("snap_penalty", "heading_penalty", "curvature_rate_penalty", "curvature_ridge"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ReferenceFitConfig.{name}: {getattr(self, name)}, must be >= 0")
         lo, hi = self.path_heading_speed
@@ -98,6 +102,27 @@ def _difference(n: int, order: int) -> np.ndarray:
     return d
 
 
+LEAD_ROWS = 10  # rows of the position fit before row 0 (1 s, several times the fit's reach)
+
+
+@lru_cache(maxsize=64)
+def _padded_smoother(n: int, order: int, penalty: float, dt: float, lead: int) -> np.ndarray:
+    """(lead + n, n) matrix of the Whittaker smoother over ``lead`` rows without data followed by
+    ``n`` rows of data: ``min sum_data |x - y|^2 + penalty / dt^(2 order) |D x|^2``. On the lead
+    rows the solution is the fit's polynomial continuation (degree ``order - 1``). Without
+    smoothing (``penalty`` 0, or too few rows) the data pass unchanged and are continued by
+    their own polynomial (a vanishing penalty, of order at most ``n``)."""
+    k = min(order, n)
+    lam = penalty / dt ** (2 * order) if penalty > 0 and n > order else 1e-6
+    d = _difference(lead + n, k)
+    m = np.diag(np.concatenate([np.zeros(lead), np.ones(n)])) + lam * (d.T @ d)
+    rhs = np.eye(lead + n)[:, lead:]
+    out = np.linalg.solve(m, rhs)
+    out += np.linalg.solve(m, rhs - m @ out)  # one step of iterative refinement (m is ill-conditioned)
+    out.setflags(write=False)
+    return out
+
+
 @lru_cache(maxsize=64)
 def _smoother(n: int, order: int, penalty: float, dt: float) -> np.ndarray:
     """(n, n) matrix of the Whittaker smoother ``(I + penalty / dt^(2 order) D'D)^-1``."""
@@ -117,11 +142,16 @@ def fit_reference(poses: np.ndarray, config: ReferenceFitConfig | None = None) -
     config = config or ReferenceFitConfig()
     b, t, _ = poses.shape
     dt = config.dt
-    s_pos = _smoother(t, 3, config.jerk_penalty, dt)
+    s_pos = _padded_smoother(t, 4, config.snap_penalty, dt, LEAD_ROWS)
     s_head = _smoother(t, 2, config.heading_penalty, dt)
-    xy = np.einsum("ts,bsk->btk", s_pos, poses[..., :2].astype(np.float64))
+    # the smoothed path LEAD_ROWS before row 0 too (no data there: the fit's own continuation),
+    # so that row 0, which the tracker reads, is an interior row of the fit and its derivatives
+    xy_lead = np.einsum("ts,bsk->btk", s_pos, poses[..., :2].astype(np.float64))  # (B, P + T, 2)
+    xy = xy_lead[:, LEAD_ROWS:]
     given = np.unwrap(poses[..., 2].astype(np.float64), axis=1)
-    vel = np.gradient(xy, dt, axis=1)  # (B, T, 2)
+    vel_lead = np.gradient(xy_lead, dt, axis=1)
+    vel = vel_lead[:, LEAD_ROWS:]  # (B, T, 2)
+    acc = np.gradient(vel_lead, dt, axis=1)[:, LEAD_ROWS:]  # (B, T, 2)
     # moving forwards, the heading follows the smoothed path (a rear axle's heading is its direction
     # of motion); slower than ``path_heading_speed`` it blends into the plan's own headings
     forward = np.einsum("btk,btk->bt", vel, np.stack([np.cos(given), np.sin(given)], axis=-1))
@@ -130,7 +160,7 @@ def fit_reference(poses: np.ndarray, config: ReferenceFitConfig | None = None) -
     heading = (given + w * wrap_angle(path_h - given)) @ s_head.T
     direction = np.stack([np.cos(heading), np.sin(heading)], axis=-1)
     speed = np.einsum("btk,btk->bt", vel, direction)
-    accel = np.gradient(speed, dt, axis=1)
+    accel = np.einsum("btk,btk->bt", acc, direction)  # d speed / dt along the path
     # progress: trapezoid of the projected displacement (signed)
     step = np.einsum("btk,btk->bt", np.diff(xy, axis=1), 0.5 * (direction[:, 1:] + direction[:, :-1]))
     progress = np.concatenate([np.zeros((b, 1)), np.cumsum(step, axis=1)], axis=1)
