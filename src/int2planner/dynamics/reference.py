@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg import solveh_banded
 
 from int2planner.geometry import wrap_angle
 
@@ -38,13 +39,13 @@ DT_S = 0.1
 @dataclass(frozen=True)
 class ReferenceFitConfig:
     """Penalties of the fits (see the module docstring); larger is smoother. ``snap_penalty``
-    [s^8] sets the positions' cut-off at ``snap_penalty^(-1/8)`` rad/s (0.33 Hz for 3e-3), so
+    [s^8] sets the positions' cut-off at ``snap_penalty^(-1/8)`` rad/s (0.38 Hz for 1e-3), so
     decimetres of 10 Hz jitter vanish while a 5 m/s^2 stop keeps its place within 0.3 m
     (tests/test_controller.py); ``heading_penalty`` [s^4] likewise for headings;
     ``curvature_rate_penalty`` [s^2 / m^2 ... relative to (v dt)^2] smooths curvature where the
     plan is slow."""
 
-    snap_penalty: float = 3e-3
+    snap_penalty: float = 1e-3
     heading_penalty: float = 2e-4
     curvature_rate_penalty: float = 1e-2
     curvature_ridge: float = 1e-4
@@ -114,11 +115,16 @@ def _padded_smoother(n: int, order: int, penalty: float, dt: float, lead: int) -
     their own polynomial (a vanishing penalty, of order at most ``n``)."""
     k = min(order, n)
     lam = penalty / dt ** (2 * order) if penalty > 0 and n > order else 1e-6
-    d = _difference(lead + n, k)
-    m = np.diag(np.concatenate([np.zeros(lead), np.ones(n)])) + lam * (d.T @ d)
-    rhs = np.eye(lead + n)[:, lead:]
-    out = np.linalg.solve(m, rhs)
-    out += np.linalg.solve(m, rhs - m @ out)  # one step of iterative refinement (m is ill-conditioned)
+    rows = lead + n
+    d = _difference(rows, k)
+    m = np.diag(np.concatenate([np.zeros(lead), np.ones(n)])) + lam * (d.T @ d)  # SPD, bandwidth k
+    # a banded Cholesky solve: accurate for this ill-conditioned matrix (1e-7 m on polynomials) and
+    # free of threaded BLAS reductions, so every process gets the same bits (one process, a pool
+    # and Ray give identical results: tests/test_distributed.py)
+    ab = np.zeros((k + 1, rows))
+    for j in range(k + 1):
+        ab[k - j, j:] = np.diagonal(m, j)
+    out = solveh_banded(ab, np.eye(rows)[:, lead:])
     out.setflags(write=False)
     return out
 
