@@ -182,3 +182,20 @@ OMP_NUM_THREADS=1 python benchmarks/bench_hybrid.py --data "$RUNS/data/cl_grid_s
 python scripts/table1.py --data "$RUNS/data/bench_mixed" --val benchmarks/splits/val.json \
   --hard benchmarks/splits/hard.json --out "$RUNS/table1" --splits hard --step-budget-s 5 \
   --planners int2planner_hybrid pdm_closed int2planner idm log_replay
+
+# 13. 2026-12-17 (fourth session): the hybrid's follower and onset rules on the first 20 scenarios
+#     of the older random/spider/Krems sets (docs/hybrid.md), the tracker A/B (docs/closed_loop.md
+#     section 8; run the first command at 4e2bb70 and the second on main for the comparison), and
+#     the paper's Table 1 on val and hard with the default 1 s budget in compute time
+#     (docs/results.md)
+for set in random_s201 spider_s202 krems_s203; do
+  int2planner simulate --data "$RUNS/data/cl_$set" --limit 20 --planner int2planner_hybrid \
+    --mode nonreactive --step-budget-s 5 --quiet --out "$RUNS/s4/dev_$set.json"
+done
+for p in int2planner pdm_closed; do
+  int2planner simulate --data "$RUNS/data/cl_grid_s9" --limit 20 --planner "$p" --mode nonreactive \
+    --step-budget-s 5 --quiet --out "$RUNS/s4/trk_grid20_$p.json"
+done
+python scripts/table1.py --data "$RUNS/data/bench_mixed" --val benchmarks/splits/val.json \
+  --hard benchmarks/splits/hard.json --out "$RUNS/s4/t1new" --workers 2 \
+  --planners int2planner_hybrid pdm_closed int2planner idm log_replay
