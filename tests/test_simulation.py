@@ -76,10 +76,10 @@ class SlowPlanner(LogReplayPlanner):
 
 
 class WaitingPlanner(LogReplayPlanner):
-    """Waits 0.06 s per step without computing (what a starved process looks like from outside)."""
+    """Waits 0.3 s per step without computing (what a starved process looks like from outside)."""
 
     def compute_trajectory(self, planner_input) -> Trajectory:
-        time.sleep(0.06)
+        time.sleep(0.3)
         return super().compute_trajectory(planner_input)
 
 
@@ -177,10 +177,11 @@ def test_failing_planner_is_recorded(cl_ds, tmp_path, planner, reason):
 
 @pytest.mark.parametrize(("clock", "fails"), [("wall", True), ("compute", False)])
 def test_the_budget_clock_tells_a_waiting_planner_from_a_slow_one(cl_ds, tmp_path, clock, fails):
-    # 0.06 s of waiting per step against a 0.05 s budget: over it in wall time (nuPlan's rule), within
-    # it in compute time (min of wall and CPU time), which a starved process on a shared machine
-    # does not fail; SlowPlanner's 0.06 s of computing fails either way (test above, default clock)
-    extra = ["--limit", "1", "--max-steps", "5", "--step-budget-s", "0.05", "--budget-clock", clock]
+    # 0.3 s of waiting per step against a 0.2 s budget: over it in wall time (nuPlan's rule), within
+    # it in compute time (min of wall and the thread's CPU time), which a starved process on a
+    # shared machine does not fail; SlowPlanner's 0.06 s of computing against 0.05 s fails either
+    # way (test above, default clock)
+    extra = ["--limit", "1", "--max-steps", "3", "--step-budget-s", "0.2", "--budget-clock", clock]
     r = _run(
         cl_ds, tmp_path / "w.json", planner="test_simulation:WaitingPlanner", extra=extra, code=int(fails)
     )

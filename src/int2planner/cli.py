@@ -501,7 +501,7 @@ def evaluate(
     default="compute",
     show_default=True,
     help="How a step's time is measured: 'wall' is nuPlan's rule (wall time); 'compute' the smaller "
-    "of wall and process CPU time (a starved process on a shared machine does not fail).",
+    "of wall and the thread's CPU time (a starved process on a shared machine does not fail).",
 )
 @click.option(
     "--save-episodes",

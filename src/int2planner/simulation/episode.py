@@ -46,9 +46,11 @@ class EpisodeConfig:
     step_budget_s: float = 1.0  # time allowed per planner call (nuPlan: 1 s), on ``budget_clock``
     agent_radius_m: float = 80.0  # reactive: non-scenario agents observed within this of the ego
     # how a call's time is measured: "wall" is nuPlan's rule (wall time, on a machine of its own);
-    # "compute" (the default) is the smaller of the wall time and this process's CPU time, the
-    # time the call would take with the machine to itself, so that a starved process on a shared
-    # machine does not fail a planner whose own work fits (a multi-threaded call: its wall time)
+    # "compute" (the default) is the smaller of the wall time and the calling thread's CPU time,
+    # the time the call would take with the machine to itself, so that a starved process on a
+    # shared machine does not fail a planner whose own work fits. Other threads' CPU (Ray's, a
+    # planner's helpers) is not counted: with intra-op threads > 1 a loaded machine's wall time
+    # still bounds it
     budget_clock: str = "compute"
 
     def __post_init__(self) -> None:
@@ -270,14 +272,14 @@ def _plan_step(ep: _EpisodeState, planner: Planner, j: int) -> Trajectory:
         traffic_lights=TrafficLights(sc.traffic_lights.lane_index, ep.lights[:, f : f + 1].copy()),
         time_s=f * sc.dt,
     )
-    t, c = time.perf_counter(), time.process_time()
+    t, c = time.perf_counter(), time.thread_time()
     try:
         traj = planner.compute_trajectory(pin)
     except Exception as e:
         raise PlannerError(f"step {j}: {type(e).__name__}: {e}") from e
     took = time.perf_counter() - t
     if ep.config.budget_clock == "compute":
-        took = min(took, time.process_time() - c)
+        took = min(took, time.thread_time() - c)
     if took > ep.config.step_budget_s:
         raise PlannerError(
             f"step {j}: took {took:.2f} s ({ep.config.budget_clock} time), "
