@@ -564,9 +564,10 @@ class Int2PlannerHybrid(Planner):
         ego_len: float,
     ) -> tuple[float, int]:
         """Time [s] and step of the ego's first collision with a predicted box it is responsible
-        for: the agent not behind it (angle from its rear axle <= 150 deg, as the metrics' at-fault
-        rule), the ego moving, the agent not overlapping it now, and the agent's modes that hit
-        the ego together at least ``collision_mass`` likely (one of six modes of 0.2 that turns
+        for: the agent not behind it where the contact begins (angle from its rear axle <= 150 deg
+        at the first overlapping step, as the metrics' at-fault rule), the ego moving, the agent
+        not overlapping it now, and the agent's modes that hit the ego together at least
+        ``collision_mass`` likely (one of six modes of 0.2 that turns
         across the ego's path while the others yield is not a collision). (inf, -1) if none."""
         agents = modes.boxes
         if agent_corners is None:
