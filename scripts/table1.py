@@ -32,7 +32,8 @@ import numpy as np
 
 from int2planner.metrics.evaluate import evaluate_planner
 from int2planner.planners.registry import LEARNED, make_planner
-from int2planner.simulation.runner import sidecar_path
+from int2planner.simulation.episode import EpisodeConfig
+from int2planner.simulation.runner import PlannerSpec, SimulateConfig, mode_of, sidecar_path
 from int2planner.simulation.splits import network_type, read_split
 from int2planner.store import Dataset
 
@@ -41,17 +42,19 @@ MODES = ("nonreactive", "reactive")
 
 
 def _settings(args: argparse.Namespace, planner: str, mode: str) -> dict[str, Any]:
-    """The settings a result of this run has (``simulate``'s resume header)."""
-    return {
-        "data": str(args.data.resolve()),
-        "planner": planner,
-        "checkpoint": args.checkpoint if planner in LEARNED else None,
-        "mode": mode,
-        "max_steps": args.max_steps,
-        "step_budget_s": args.step_budget_s,
-        "threads": 1,
-        "budget_clock": args.budget_clock,
-    }
+    """The settings a result of this run has: ``simulate``'s own resume header."""
+    config = SimulateConfig(
+        data=args.data,
+        planner=PlannerSpec(planner, args.checkpoint if planner in LEARNED else None),
+        episode=EpisodeConfig(
+            mode=mode_of(mode),
+            max_steps=args.max_steps,
+            step_budget_s=args.step_budget_s,
+            budget_clock=args.budget_clock,
+        ),
+        threads=1,
+    )
+    return config.header()
 
 
 def _reopen(out: Path, ids: list[str], settings: dict[str, Any]) -> None:
