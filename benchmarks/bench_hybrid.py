@@ -4,8 +4,10 @@
    (bvls) on the same 200 random bounded problems (T = 80, an upper bound on a random tail),
    checked equal to 1e-6 m. The floor: one Cholesky factorisation and solve of the 80 x 80
    system (T^3 / 3 + 2 T^2 flops) over the float64 matmul rate measured in the same run.
-2. One planning step: ``int2planner`` against ``int2planner_hybrid`` (the same network) on the
-   first ``--scenarios`` scenarios of ``--data``, ``--steps`` inputs each, alternating the two.
+2. One planning step: ``int2planner`` against ``int2planner_hybrid`` (the same network) and the
+   hybrid with its earlier selection rule (the first clean one of the 3 most confident modes) on
+   the first ``--scenarios`` scenarios of ``--data``, ``--steps`` inputs each, alternating them;
+   wall and CPU time (``time.thread_time``) of each call.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_hybrid.py --data runs/data/cl_grid_s9
 """
@@ -22,7 +24,12 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from int2planner.planners.base import PlannerInitialization, planner_input_from_scenario
-from int2planner.planners.int2planner_hybrid import fit_profile, profile_matrix
+from int2planner.planners.int2planner_hybrid import (
+    HybridConfig,
+    Int2PlannerHybrid,
+    fit_profile,
+    profile_matrix,
+)
 from int2planner.planners.registry import make_planner
 from int2planner.store import Dataset
 
@@ -77,7 +84,13 @@ def bench_fit(n: int) -> dict:
 def bench_step(data: Path, scenarios: int, steps: int) -> dict:
     ds = Dataset(data)
     planners = {name: make_planner(name) for name in ("int2planner", "int2planner_hybrid")}
+    # the selection rule before docs/hybrid.md's "by progress": the first clean of the 3 most confident
+    planners["int2planner_hybrid_confidence"] = Int2PlannerHybrid(
+        planners["int2planner"],  # type: ignore[arg-type]
+        HybridConfig(selection="confidence", candidates=3),
+    )
     times: dict[str, list[float]] = {name: [] for name in planners}
+    cpu: dict[str, list[float]] = {name: [] for name in planners}
     for sid in ds.ids()[:scenarios]:
         sc = ds.get(sid)
         init = PlannerInitialization(map=sc.map, route=sc.route)
@@ -86,13 +99,18 @@ def bench_step(data: Path, scenarios: int, steps: int) -> dict:
         for k in range(steps):
             pi = planner_input_from_scenario(sc, sc.current_index + k)
             for name, p in planners.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 p.compute_trajectory(pi)
                 times[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.thread_time() - c0)
     out = {f"{n}_ms_median": 1e3 * float(np.median(v)) for n, v in times.items()}
+    out |= {f"{n}_cpu_ms_median": 1e3 * float(np.median(v)) for n, v in cpu.items()}
     out |= {f"{n}_ms_p95": 1e3 * float(np.percentile(v, 95)) for n, v in times.items()}
     out["steps"] = len(times["int2planner"])
     out["ratio_hybrid_to_pure"] = out["int2planner_hybrid_ms_median"] / out["int2planner_ms_median"]
+    out["ratio_hybrid_to_confidence_rule"] = (
+        out["int2planner_hybrid_cpu_ms_median"] / out["int2planner_hybrid_confidence_cpu_ms_median"]
+    )
     return out
 
 

@@ -202,10 +202,42 @@ def test_the_most_confident_clean_candidate_wins():
     pred[..., 0] = lead_x
     plans = np.concatenate([_line_plan(16.0, 8.0), _line_plan(16.0, 3.0)])  # fast (0.7), slow (0.3)
     model = ScriptedModel(plans, scores=[0.7, 0.3], predictions=pred, pred_scores=[[1.0]], agents=[1])
-    p, _ = _run(sc, model, HybridConfig(candidates=2))
+    p, _ = _run(sc, model, HybridConfig(candidates=2, selection="confidence"))
     # by confidence; the first made safe is taken and the slower one is not even post-processed
     assert [c.mode for c in p.last_candidates] == [0]
     assert p.last_choice == 0 and p.last_candidates[0].collision_free
+
+
+@pytest.mark.parametrize(("selection", "chosen"), [("confidence", 0), ("progress", 1), ("score", 1)])
+def test_the_selection_rule_picks_among_the_plausible_clean_candidates(selection, chosen):
+    # free road at 8 m/s; the model's modes: 6 m/s (0.5), 8 m/s (0.3), 12 m/s (0.2, less than half as
+    # likely as the best: not plausible). By confidence the slow mode; by progress or by PDM-Closed's
+    # score (progress, TTC, comfort of the tracked motion) the 8 m/s one, never the implausible 12 m/s
+    sc = scenario(straight(0.0, 0.0, 8.0))
+    plans = np.concatenate([_line_plan(16.0, v) for v in (6.0, 8.0, 12.0)])
+    model = ScriptedModel(plans, scores=[0.5, 0.3, 0.2])
+    p, traj = _run(sc, model, HybridConfig(candidates=6, selection=selection, plausible_ratio=0.5))
+    assert p.last_candidates[p.last_choice].mode == chosen
+    np.testing.assert_allclose(traj.xy[-1, 0] - 16.0, (6.0, 8.0)[chosen] * 8.0, atol=3.0)
+    made = sorted(c.mode for c in p.last_candidates)
+    # the 12 m/s mode is never made; by progress the 8 m/s one is made first, and as it is clean,
+    # the 6 m/s one (which cannot get further) is not made at all
+    assert made == {"confidence": [0], "progress": [1], "score": [0, 1]}[selection]
+
+
+def test_by_progress_a_faster_mode_does_not_win_past_an_obstacle():
+    # a car the model predicts stopped 50 m ahead bounds every mode alike: the progress rule gains
+    # nothing by choosing the fast mode, and the result stops short of the car as before
+    lead_x = 50.0
+    sc = scenario(straight(0.0, 0.0, 8.0), others=[_stopped(lead_x)])
+    pred = np.zeros((1, 1, T, 2))
+    pred[..., 0] = lead_x
+    plans = np.concatenate([_line_plan(16.0, 8.0), _line_plan(16.0, 14.0)])
+    model = ScriptedModel(plans, scores=[0.6, 0.4], predictions=pred, pred_scores=[[1.0]], agents=[1])
+    for selection in ("progress", "score"):
+        p, traj = _run(sc, model, HybridConfig(candidates=6, selection=selection))
+        assert traj.xy[:, 0].max() <= lead_x - CAR_L / 2 - EGO_L / 2 - 0.5 + 1e-6
+        assert all(c.collision_free for c in p.last_candidates)
 
 
 def test_registry_builds_the_hybrid_on_the_bundled_checkpoint():

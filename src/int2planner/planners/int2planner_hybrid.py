@@ -4,8 +4,9 @@ The paper says only: "a reference line is generated from the route path to const
 displacement of the planning trajectory. Then, collision detection is performed between the
 prediction trajectory and the planning trajectory. The final planned trajectory is generated
 through iterative optimization based on these constrains." The rest is our design
-(docs/hybrid.md, with every parameter of :class:`HybridConfig`). Each step, for each of the
-``candidates`` most confident ego modes of the model:
+(docs/hybrid.md, with every parameter of :class:`HybridConfig`). Each step, for the plausible
+ego modes of the model (among the ``candidates`` most confident, those at least
+``plausible_ratio`` x as confident as the best), furthest-reaching first:
 
 1. **reference line**: PDM-Closed's route centreline (:meth:`PDMClosedPlanner.reference_line`);
    the plan's points are projected onto it: arc length ``s*(t)`` and lateral offset ``d*(t)``;
@@ -37,8 +38,12 @@ A standing ego's plan that waits before it drives off is first shifted to drive 
 (``remove_start_delay``: the learned plans copy the logged drivers' start-up delay, which,
 replanned every 0.1 s, never ends; measured in docs/closed_loop.md).
 
-The most confident candidate that ends free of predicted collisions and inside the drivable area
-is returned; if there is none, the one whose first predicted collision is latest. The model's plan
+Of the candidates that end free of predicted collisions and inside the drivable area, the one
+that gets furthest along the reference line is returned (``selection="progress"``, PDM-Closed's
+preference for progress among safe proposals, applied to the model's own plausible modes; a
+plan that reaches less than a clean result already made is not post-processed at all);
+``selection="confidence"`` returns the most confident clean one instead. If none is clean, the
+one whose first predicted collision is latest. The model's plan
 is always the starting point: without obstacles, red lights or lateral excursions the result is
 the plan, smoothed.
 """
@@ -50,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from int2planner.dynamics import VehicleParams
+from int2planner.dynamics import VehicleParams, state_from_kinematics, track
 from int2planner.geometry import box_corners, boxes_overlap, relative_angle, wrap_angle
 from int2planner.metrics.closed_loop.episode import REAR_AXLE_TO_CENTER_FRACTION
 from int2planner.metrics.closed_loop.ttc import BEHIND_ANGLE_RAD
@@ -67,12 +72,20 @@ from int2planner.planners.int2planner import Int2Planner, Int2PlannerOutputs
 from int2planner.planners.pdm_closed import PDMClosedPlanner
 from int2planner.scenario.types import AgentState
 
+SELECTIONS = ("confidence", "progress", "score")
+_REACH_SLACK_M = 1.0  # a learned plan this much short of a clean result's progress is still made
+
 
 @dataclass(frozen=True)
 class HybridConfig:
     """Int2Planner*'s post-processing settings. Units: m, s, m/s, m/s^2."""
 
-    candidates: int = 3  # the most confident ego modes post-processed
+    candidates: int = 6  # the most confident ego modes post-processed
+    # which clean candidate is returned: "confidence" (the most confident) or "progress" (the one
+    # that gets furthest along the reference line in the horizon, among the modes at least
+    # ``plausible_ratio`` x as confident as the most confident one)
+    selection: str = "progress"
+    plausible_ratio: float = 0.5
     lateral_limit_m: float = 0.5  # |offset| from the reference line a plan may keep
     lateral_accel_weight: float = 4.0  # penalties of the lateral fit (per 0.1 s step, squared)
     lateral_jerk_weight: float = 1.0
@@ -105,6 +118,10 @@ class HybridConfig:
     def __post_init__(self) -> None:
         if self.candidates < 1 or self.max_iterations < 1 or self.st_every_steps < 1:
             raise ValueError("HybridConfig: candidates, max_iterations and st_every_steps must be >= 1")
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"HybridConfig: selection must be one of {SELECTIONS}, not {self.selection!r}")
+        if not 0.0 <= self.plausible_ratio <= 1.0:
+            raise ValueError("HybridConfig: plausible_ratio must be in [0, 1]")
         if self.lateral_limit_m < 0 or self.gap_m < 0 or self.headway_s < 0:
             raise ValueError("HybridConfig: lateral_limit_m, gap_m and headway_s must be >= 0")
 
@@ -138,6 +155,7 @@ class CandidateResult:
     first_collision_s: float
     iterations: int
     capped: np.ndarray
+    progress_m: float = 0.0  # arc length along the reference line at the horizon's end [m]
 
 
 def profile_matrix(steps: int, dt: float, order: int) -> tuple[np.ndarray, np.ndarray]:
@@ -446,22 +464,64 @@ class Int2PlannerHybrid(Planner):
         agents = self._agent_boxes(planner_input, out, steps)
         red = self._red_light_bound(rp, s_ego, speed, planner_input, ego_len)
         order = np.argsort(-out.plan_scores, kind="stable")[: cfg.candidates]
+        by_progress = cfg.selection in ("progress", "score")
+        reach = np.full(len(order), np.inf)
+        if by_progress:
+            top = float(out.plan_scores[order[0]])
+            order = order[out.plan_scores[order] >= cfg.plausible_ratio * top]
+            if cfg.selection == "progress":  # furthest-reaching learned plan first (see below)
+                reach = np.array([float(centre.project(out.plans[m])[0].max()) - s_ego for m in order])
+                by_reach = np.argsort(-reach, kind="stable")
+                order, reach = order[by_reach], reach[by_reach]
         state = (centre, s_ego, d_ego, h_ref, speed, accel0, ego_len, ego_wid, red)
         results: list[CandidateResult] = []
-        for m in order:  # by confidence; the first clean one is taken, so the rest need not be made
+        best = -np.inf  # progress of the best clean candidate so far
+        for m, r in zip(order, reach):
+            # post-processing only takes progress away (up to the fit's small overshoot), so a
+            # plan that reaches less than a clean result already made cannot win
+            if r + _REACH_SLACK_M < best:
+                break
             results.append(
                 self._candidate(int(m), float(out.plan_scores[m]), out.plans[m], agents, pose, state)
             )
             if results[-1].collision_free and results[-1].inside:
-                break
+                if not by_progress:  # by confidence, the first clean one is taken
+                    break
+                best = max(best, results[-1].progress_m)
         ok = [k for k, r in enumerate(results) if r.collision_free and r.inside]
-        if ok:
+        if ok and cfg.selection == "score" and len(ok) > 1:
+            choice = self._best_scored(planner_input, [results[k] for k in ok], pose, speed, accel0, state)
+            choice = ok[choice]
+        elif ok and by_progress:
+            choice = max(ok, key=lambda k: (results[k].progress_m, results[k].confidence))
+        elif ok:
             choice = ok[0]
         else:
             latest = max(r.first_collision_s for r in results)
             choice = next(k for k, r in enumerate(results) if r.first_collision_s == latest)
         self.last_candidates, self.last_choice = results, choice
         return Trajectory(results[choice].poses)
+
+    def _best_scored(self, planner_input, cands, pose, speed, accel0, state) -> int:
+        """Index into ``cands`` of the one PDM-Closed's scorer rates best, executed by the tracker."""
+        centre, s_ego = state[0], state[1]
+        ego_len, ego_wid = state[6], state[7]
+        _, _, yaw_rate = ego_kinematics(planner_input)
+        pdm = self._pdm
+        state0 = state_from_kinematics(pose[0], pose[1], pose[2], speed, yaw_rate, pdm.vehicle)
+        refs = np.stack([c.poses for c in cands])
+        states = track(
+            np.repeat(state0, len(cands), 0),
+            refs,
+            refs.shape[1],
+            pdm.vehicle,
+            pdm.tracker,
+            accel0=np.full(len(cands), accel0),
+        )[:, : pdm.config.proposal_steps]
+        sc = pdm._score(states, state0, planner_input, centre, s_ego, ego_len, ego_wid)
+        if not (sc.score > 0).any():
+            return max(range(len(cands)), key=lambda k: (cands[k].progress_m, cands[k].confidence))
+        return max(range(len(cands)), key=lambda k: (round(float(sc.score[k]), 6), cands[k].progress_m))
 
     def _candidate(
         self,
@@ -533,6 +593,7 @@ class Int2PlannerHybrid(Planner):
             first_collision_s=float(first_hit),
             iterations=it,
             capped=capped,
+            progress_m=float(s[-1] - s_ego),
         )
 
     def _lateral(
