@@ -208,11 +208,11 @@ def test_the_most_confident_clean_candidate_wins():
     assert p.last_choice == 0 and p.last_candidates[0].collision_free
 
 
-@pytest.mark.parametrize(("selection", "chosen"), [("confidence", 0), ("progress", 1), ("score", 1)])
+@pytest.mark.parametrize(("selection", "chosen"), [("confidence", 0), ("progress", 1)])
 def test_the_selection_rule_picks_among_the_plausible_clean_candidates(selection, chosen):
     # free road at 8 m/s; the model's modes: 6 m/s (0.5), 8 m/s (0.3), 12 m/s (0.2, less than half as
-    # likely as the best: not plausible). By confidence the slow mode; by progress or by PDM-Closed's
-    # score (progress, TTC, comfort of the tracked motion) the 8 m/s one, never the implausible 12 m/s
+    # likely as the best: not plausible). By confidence the slow mode; by progress the 8 m/s one,
+    # never the implausible 12 m/s
     sc = scenario(straight(0.0, 0.0, 8.0))
     plans = np.concatenate([_line_plan(16.0, v) for v in (6.0, 8.0, 12.0)])
     model = ScriptedModel(plans, scores=[0.5, 0.3, 0.2])
@@ -222,7 +222,7 @@ def test_the_selection_rule_picks_among_the_plausible_clean_candidates(selection
     made = sorted(c.mode for c in p.last_candidates)
     # the 12 m/s mode is never made; by progress the 8 m/s one is made first, and as it is clean,
     # the 6 m/s one (which cannot get further) is not made at all
-    assert made == {"confidence": [0], "progress": [1], "score": [0, 1]}[selection]
+    assert made == {"confidence": [0], "progress": [1]}[selection]
 
 
 def test_by_progress_a_faster_mode_does_not_win_past_an_obstacle():
@@ -234,10 +234,9 @@ def test_by_progress_a_faster_mode_does_not_win_past_an_obstacle():
     pred[..., 0] = lead_x
     plans = np.concatenate([_line_plan(16.0, 8.0), _line_plan(16.0, 14.0)])
     model = ScriptedModel(plans, scores=[0.6, 0.4], predictions=pred, pred_scores=[[1.0]], agents=[1])
-    for selection in ("progress", "score"):
-        p, traj = _run(sc, model, HybridConfig(candidates=6, selection=selection))
-        assert traj.xy[:, 0].max() <= lead_x - CAR_L / 2 - EGO_L / 2 - 0.5 + 1e-6
-        assert all(c.collision_free for c in p.last_candidates)
+    p, traj = _run(sc, model, HybridConfig(candidates=6, selection="progress"))
+    assert traj.xy[:, 0].max() <= lead_x - CAR_L / 2 - EGO_L / 2 - 0.5 + 1e-6
+    assert all(c.collision_free for c in p.last_candidates)
 
 
 def test_registry_builds_the_hybrid_on_the_bundled_checkpoint():

@@ -177,6 +177,27 @@ def test_registry_names_and_errors():
         make_planner("idm", "x.ckpt")
 
 
+def test_planner_options_set_config_fields_by_name_and_type():
+    from int2planner.planners.registry import parse_options, planner_config
+
+    opts = parse_options(["selection=confidence", "candidates = 3", "remove_start_delay=false"])
+    cfg = planner_config("int2planner_hybrid", opts)
+    assert (cfg.selection, cfg.candidates, cfg.remove_start_delay) == ("confidence", 3, False)
+    hybrid = make_planner("int2planner_hybrid", options={"plausible_ratio": "0.25"})
+    assert hybrid.config.plausible_ratio == 0.25 and hybrid.config.selection == "progress"
+    assert make_planner("pdm_closed", options={"proposal_steps": "30"}).config.proposal_steps == 30
+    with pytest.raises(InputError, match="not a setting of int2planner_hybrid; valid: .*selection"):
+        planner_config("int2planner_hybrid", {"selectoin": "progress"})
+    with pytest.raises(InputError, match="selection must be one of"):
+        planner_config("int2planner_hybrid", {"selection": "fastest"})
+    with pytest.raises(InputError, match=r"candidates=many: invalid literal"):
+        planner_config("int2planner_hybrid", {"candidates": "many"})
+    with pytest.raises(InputError, match="planner idm has no settings"):
+        make_planner("idm", options={"a": "1"})
+    with pytest.raises(InputError, match="expected KEY=VALUE"):
+        parse_options(["selection"])
+
+
 def test_pdm_comfort_score_is_the_metric():
     """PDM-Closed's comfort term is the closed-loop metric itself: on bicycle rollouts that brake,
     accelerate and turn at different rates it agrees with ego_is_comfortable on every one."""

@@ -356,6 +356,19 @@ def test_simulate_bad_input_exits_2(cl_ds, tmp_path):
     assert (
         main(["simulate", "--data", str(cl_ds), "--planner", "nope", "--out", str(tmp_path / "x.json")]) == 2
     )
+    bad = ["simulate", "--data", str(cl_ds), "--planner", "pdm_closed", "--out", str(tmp_path / "y.json")]
+    assert main([*bad, "--planner-option", "nope=1"]) == 2
+    assert not (tmp_path / "y.json").exists()
+
+
+def test_planner_options_are_part_of_the_resume_header_only_when_set(tmp_path):
+    plain = SimulateConfig(data=tmp_path, planner=PlannerSpec("pdm_closed"))
+    assert "planner_options" not in plain.header()  # results made before options existed resume
+    tuned = SimulateConfig(
+        data=tmp_path, planner=PlannerSpec("pdm_closed", options=(("proposal_steps", "30"),))
+    )
+    assert tuned.header()["planner_options"] == {"proposal_steps": "30"}
+    assert tuned.planner.build().config.proposal_steps == 30
 
 
 @pytest.mark.parametrize(

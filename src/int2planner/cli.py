@@ -368,6 +368,14 @@ _runtime_option = click.option(
     help="int2planner: run the network in torch or in onnxruntime (CPU; exported and cached on first "
     "use as RUN/model.onnx, see `int2planner export`).",
 )
+_planner_option = click.option(
+    "--planner-option",
+    "planner_options",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Set a field of the planner's config (int2planner_hybrid: HybridConfig, pdm_closed: "
+    "PDMConfig), e.g. selection=confidence; repeatable.",
+)
 _onnx_option = click.option(
     "--onnx",
     "onnx_file",
@@ -420,6 +428,7 @@ def export(out: Path, checkpoint: Path | None) -> None:
 )
 @_runtime_option
 @_onnx_option
+@_planner_option
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def evaluate(
     data: Path,
@@ -430,14 +439,16 @@ def evaluate(
     iteration: int | None,
     runtime: str,
     onnx_file: Path | None,
+    planner_options: tuple[str, ...],
     quiet: bool,
 ) -> None:
     """Open-loop metrics of a planner: plan ADE/FDE, miss rate, prediction minADE6/minFDE6, OLS."""
     from int2planner.metrics.evaluate import evaluate_planner
-    from int2planner.planners.registry import make_planner
+    from int2planner.planners.registry import make_planner, parse_options
     from int2planner.store import Dataset
 
-    planner = make_planner(planner_name, checkpoint, runtime=runtime, onnx=onnx_file)
+    options = parse_options(planner_options)
+    planner = make_planner(planner_name, checkpoint, runtime=runtime, onnx=onnx_file, options=options)
     if iteration is not None:
         if not hasattr(planner, "use_iteration"):
             raise InputError(f"--iteration: planner {planner_name} has no decoder iterations")
@@ -480,6 +491,7 @@ def evaluate(
 @click.option("--checkpoint", default=None, help="Learned planner weights.")
 @_runtime_option
 @_onnx_option
+@_planner_option
 @click.option("--mode", type=click.Choice(["nonreactive", "reactive"]), default="nonreactive")
 @click.option("--out", type=click.Path(path_type=Path), required=True, help="Results file (.json).")
 @click.option("--workers", type=int, default=1, show_default=True, help="Processes (one SUMO each).")
@@ -517,6 +529,7 @@ def simulate(
     checkpoint: str | None,
     runtime: str,
     onnx_file: Path | None,
+    planner_options: tuple[str, ...],
     mode: str,
     out: Path,
     workers: int,
@@ -531,15 +544,16 @@ def simulate(
     quiet: bool,
 ) -> None:
     """Closed-loop simulation in SUMO, scored with nuPlan's closed-loop metrics (resumable)."""
-    from int2planner.planners.registry import make_planner
+    from int2planner.planners.registry import make_planner, parse_options
     from int2planner.simulation.episode import EpisodeConfig
     from int2planner.simulation.runner import PlannerSpec, SimulateConfig, mode_of, run_simulation
     from int2planner.simulation.splits import read_split
     from int2planner.store import Dataset
 
-    # bad names, user classes, checkpoints and exports fail here, exit 2 (and --runtime onnx
-    # exports here, once, for every worker)
-    make_planner(planner_name, checkpoint, runtime=runtime, onnx=onnx_file)
+    # bad names, user classes, checkpoints, options and exports fail here, exit 2 (and --runtime
+    # onnx exports here, once, for every worker)
+    options = parse_options(planner_options)
+    make_planner(planner_name, checkpoint, runtime=runtime, onnx=onnx_file, options=options)
     if max_steps < 1 or step_budget_s <= 0:
         raise InputError(f"--max-steps {max_steps} / --step-budget-s {step_budget_s}: must be positive")
     ids = read_split(split_file) if split_file is not None else None
@@ -548,7 +562,11 @@ def simulate(
     config = SimulateConfig(
         data=data,
         planner=PlannerSpec(
-            planner_name, checkpoint, runtime, None if onnx_file is None else str(onnx_file.resolve())
+            planner_name,
+            checkpoint,
+            runtime,
+            None if onnx_file is None else str(onnx_file.resolve()),
+            tuple(options.items()),
         ),
         episode=EpisodeConfig(
             mode=mode_of(mode), max_steps=max_steps, step_budget_s=step_budget_s, budget_clock=budget_clock

@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from int2planner.dynamics import VehicleParams, state_from_kinematics, track
+from int2planner.dynamics import VehicleParams
 from int2planner.geometry import box_corners, boxes_overlap, relative_angle, wrap_angle
 from int2planner.metrics.closed_loop.episode import REAR_AXLE_TO_CENTER_FRACTION
 from int2planner.metrics.closed_loop.ttc import BEHIND_ANGLE_RAD
@@ -72,7 +72,7 @@ from int2planner.planners.int2planner import Int2Planner, Int2PlannerOutputs
 from int2planner.planners.pdm_closed import PDMClosedPlanner
 from int2planner.scenario.types import AgentState
 
-SELECTIONS = ("confidence", "progress", "score")
+SELECTIONS = ("confidence", "progress")
 _REACH_SLACK_M = 1.0  # a learned plan this much short of a clean result's progress is still made
 
 
@@ -464,15 +464,15 @@ class Int2PlannerHybrid(Planner):
         agents = self._agent_boxes(planner_input, out, steps)
         red = self._red_light_bound(rp, s_ego, speed, planner_input, ego_len)
         order = np.argsort(-out.plan_scores, kind="stable")[: cfg.candidates]
-        by_progress = cfg.selection in ("progress", "score")
+        by_progress = cfg.selection == "progress"
         reach = np.full(len(order), np.inf)
         if by_progress:
             top = float(out.plan_scores[order[0]])
             order = order[out.plan_scores[order] >= cfg.plausible_ratio * top]
-            if cfg.selection == "progress":  # furthest-reaching learned plan first (see below)
-                reach = np.array([float(centre.project(out.plans[m])[0].max()) - s_ego for m in order])
-                by_reach = np.argsort(-reach, kind="stable")
-                order, reach = order[by_reach], reach[by_reach]
+            # furthest-reaching learned plan first (see below)
+            reach = np.array([float(centre.project(out.plans[m])[0].max()) - s_ego for m in order])
+            by_reach = np.argsort(-reach, kind="stable")
+            order, reach = order[by_reach], reach[by_reach]
         state = (centre, s_ego, d_ego, h_ref, speed, accel0, ego_len, ego_wid, red)
         results: list[CandidateResult] = []
         best = -np.inf  # progress of the best clean candidate so far
@@ -489,10 +489,7 @@ class Int2PlannerHybrid(Planner):
                     break
                 best = max(best, results[-1].progress_m)
         ok = [k for k, r in enumerate(results) if r.collision_free and r.inside]
-        if ok and cfg.selection == "score" and len(ok) > 1:
-            choice = self._best_scored(planner_input, [results[k] for k in ok], pose, speed, accel0, state)
-            choice = ok[choice]
-        elif ok and by_progress:
+        if ok and by_progress:
             choice = max(ok, key=lambda k: (results[k].progress_m, results[k].confidence))
         elif ok:
             choice = ok[0]
@@ -501,27 +498,6 @@ class Int2PlannerHybrid(Planner):
             choice = next(k for k, r in enumerate(results) if r.first_collision_s == latest)
         self.last_candidates, self.last_choice = results, choice
         return Trajectory(results[choice].poses)
-
-    def _best_scored(self, planner_input, cands, pose, speed, accel0, state) -> int:
-        """Index into ``cands`` of the one PDM-Closed's scorer rates best, executed by the tracker."""
-        centre, s_ego = state[0], state[1]
-        ego_len, ego_wid = state[6], state[7]
-        _, _, yaw_rate = ego_kinematics(planner_input)
-        pdm = self._pdm
-        state0 = state_from_kinematics(pose[0], pose[1], pose[2], speed, yaw_rate, pdm.vehicle)
-        refs = np.stack([c.poses for c in cands])
-        states = track(
-            np.repeat(state0, len(cands), 0),
-            refs,
-            refs.shape[1],
-            pdm.vehicle,
-            pdm.tracker,
-            accel0=np.full(len(cands), accel0),
-        )[:, : pdm.config.proposal_steps]
-        sc = pdm._score(states, state0, planner_input, centre, s_ego, ego_len, ego_wid)
-        if not (sc.score > 0).any():
-            return max(range(len(cands)), key=lambda k: (cands[k].progress_m, cands[k].confidence))
-        return max(range(len(cands)), key=lambda k: (round(float(sc.score[k]), 6), cands[k].progress_m))
 
     def _candidate(
         self,

@@ -9,11 +9,13 @@ scripts do not put the current directory on ``sys.path``).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from int2planner.errors import InputError
 from int2planner.planners.base import Planner
@@ -37,10 +39,10 @@ def _idm(checkpoint: Path | None) -> Planner:
     return IDMPlanner()
 
 
-def _pdm_closed(checkpoint: Path | None) -> Planner:
+def _pdm_closed(checkpoint: Path | None, config: Any = None) -> Planner:
     from int2planner.planners.pdm_closed import PDMClosedPlanner
 
-    return PDMClosedPlanner()
+    return PDMClosedPlanner(config)
 
 
 def _int2planner(checkpoint: Path | None, runtime: str = "torch", onnx: Path | None = None) -> Planner:
@@ -63,11 +65,13 @@ def _int2planner(checkpoint: Path | None, runtime: str = "torch", onnx: Path | N
         raise InputError(f"--checkpoint {checkpoint}: cannot be loaded ({e})") from None
 
 
-def _int2planner_hybrid(checkpoint: Path | None, runtime: str = "torch", onnx: Path | None = None) -> Planner:
+def _int2planner_hybrid(
+    checkpoint: Path | None, runtime: str = "torch", onnx: Path | None = None, config: Any = None
+) -> Planner:
     from int2planner.planners.int2planner_hybrid import Int2PlannerHybrid
 
     model = _int2planner(checkpoint, runtime, onnx)
-    return Int2PlannerHybrid(model)  # type: ignore[arg-type]
+    return Int2PlannerHybrid(model, config)  # type: ignore[arg-type]
 
 
 PLANNERS: dict[str, Callable[[Path | None], Planner]] = {
@@ -80,6 +84,61 @@ PLANNERS: dict[str, Callable[[Path | None], Planner]] = {
 }
 
 LEARNED = {"int2planner", "int2planner_hybrid"}
+
+# planners whose settings ``--planner-option KEY=VALUE`` sets: (module, config dataclass)
+CONFIGURABLE = {
+    "int2planner_hybrid": ("int2planner.planners.int2planner_hybrid", "HybridConfig"),
+    "pdm_closed": ("int2planner.planners.pdm_closed", "PDMConfig"),
+}
+_SCALARS: dict[str, Callable[[str], Any]] = {"int": int, "float": float, "str": str}
+
+
+def _as_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"{text!r} is not a boolean (true/false)")
+
+
+def planner_config(name: str, options: Mapping[str, str]) -> Any:
+    """The config dataclass of planner ``name`` with ``options`` (field name -> text) set, each
+    converted to its field's type (int, float, str or bool). Raises :class:`InputError` for a
+    planner without settings, an unknown field (listing the valid ones) or a bad value."""
+    if name not in CONFIGURABLE:
+        raise InputError(
+            f"--planner-option: planner {name} has no settings; only {', '.join(CONFIGURABLE)} do"
+        )
+    module, cls_name = CONFIGURABLE[name]
+    cls = getattr(importlib.import_module(module), cls_name)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    values: dict[str, Any] = {}
+    for key, text in options.items():
+        f = fields.get(key)
+        kind = str(f.type) if f is not None else ""
+        parse = _as_bool if kind == "bool" else _SCALARS.get(kind)
+        if parse is None:
+            settable = sorted(k for k, v in fields.items() if str(v.type) in (*_SCALARS, "bool"))
+            raise InputError(f"--planner-option {key}: not a setting of {name}; valid: {', '.join(settable)}")
+        try:
+            values[key] = parse(text)
+        except ValueError as e:
+            raise InputError(f"--planner-option {key}={text}: {e}") from None
+    try:
+        return cls(**values)
+    except ValueError as e:
+        raise InputError(f"--planner-option: {e}") from None
+
+
+def parse_options(pairs: tuple[str, ...] | list[str]) -> dict[str, str]:
+    """``KEY=VALUE`` texts (the CLI's repeated ``--planner-option``) as a dict, in order."""
+    out: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--planner-option {pair}: expected KEY=VALUE")
+        out[key.strip()] = value.strip()
+    return out
 
 
 def _import_module(module: str, flag: str):
@@ -134,25 +193,31 @@ def load_user_planner(target: str, checkpoint: Path | str | None = None) -> Plan
 
 
 def make_planner(
-    name: str, checkpoint: Path | str | None = None, runtime: str = "torch", onnx: Path | str | None = None
+    name: str,
+    checkpoint: Path | str | None = None,
+    runtime: str = "torch",
+    onnx: Path | str | None = None,
+    options: Mapping[str, str] | None = None,
 ) -> Planner:
     """A fresh planner called ``name`` (a built-in name or ``package.module:Class``);
     ``checkpoint`` only for learned planners (passed to a user's class when given). ``runtime``
     (``torch`` or ``onnx``) and ``onnx`` (an exported file): how ``int2planner`` runs its network.
+    ``options``: settings of its config dataclass by field name (:func:`planner_config`).
 
     Raises :class:`InputError` for unknown names (listing the valid ones), for a checkpoint
     given to a rule-based planner and for a missing checkpoint.
     """
+    config = planner_config(name, options) if options else None
     if runtime != "torch" or onnx is not None:
         if name not in LEARNED:
             flag = f"--runtime {runtime}" if runtime != "torch" else "--onnx"
             raise InputError(
                 f"{flag}: only planners {' and '.join(sorted(LEARNED))} run a network, not {name}"
             )
-        build = _int2planner_hybrid if name == "int2planner_hybrid" else _int2planner
-        return build(
-            None if checkpoint is None else Path(checkpoint), runtime, None if onnx is None else Path(onnx)
-        )
+        ck, ox = None if checkpoint is None else Path(checkpoint), None if onnx is None else Path(onnx)
+        if name == "int2planner_hybrid":
+            return _int2planner_hybrid(ck, runtime, ox, config)
+        return _int2planner(ck, runtime, ox)
     if ":" in name:
         return load_user_planner(name, checkpoint)
     if name not in PLANNERS:
@@ -161,4 +226,11 @@ def make_planner(
         )
     if checkpoint is not None and name not in LEARNED:
         raise InputError(f"--checkpoint: planner {name} takes no checkpoint")
-    return PLANNERS[name](None if checkpoint is None else Path(checkpoint))
+    ck = None if checkpoint is None else Path(checkpoint)
+    if config is not None:
+        return (
+            _int2planner_hybrid(ck, config=config)
+            if name == "int2planner_hybrid"
+            else _pdm_closed(ck, config)
+        )
+    return PLANNERS[name](ck)

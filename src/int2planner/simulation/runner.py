@@ -74,11 +74,18 @@ class PlannerSpec:
     checkpoint: str | None = None
     runtime: str = "torch"  # or "onnx": int2planner's network through onnxruntime
     onnx: str | None = None  # the exported file (default: the cached export of the checkpoint)
+    options: tuple[tuple[str, str], ...] = ()  # ``--planner-option KEY=VALUE``: config fields set
 
     def build(self) -> Planner:
         from int2planner.planners.registry import make_planner
 
-        return make_planner(self.name, checkpoint=self.checkpoint, runtime=self.runtime, onnx=self.onnx)
+        return make_planner(
+            self.name,
+            checkpoint=self.checkpoint,
+            runtime=self.runtime,
+            onnx=self.onnx,
+            options=dict(self.options) or None,
+        )
 
 
 @dataclass(frozen=True)
@@ -120,6 +127,8 @@ class SimulateConfig:
             "threads": self.threads,
             # plans differ in the last bits between runtimes; torch runs keep their old header
             **({"runtime": self.planner.runtime} if self.planner.runtime != "torch" else {}),
+            # planner settings changed from their defaults; runs without keep their old header
+            **({"planner_options": dict(self.planner.options)} if self.planner.options else {}),
         }
 
 
