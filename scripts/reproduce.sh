@@ -199,3 +199,20 @@ done
 python scripts/table1.py --data "$RUNS/data/bench_mixed" --val benchmarks/splits/val.json \
   --hard benchmarks/splits/hard.json --out "$RUNS/s4/t1new" --workers 2 \
   --planners int2planner_hybrid pdm_closed int2planner idm log_replay
+
+# 14. 2026-12-17 (fifth session): Int2Planner*'s selection by progress (docs/hybrid.md) on the
+#     first 20 scenarios of the random and spider dev sets, against the rule before (by
+#     confidence, 3 candidates), and the paper's Table 1 with every row on the same code
+#     (docs/results.md); the Table 1 run resumes, and reuses finished results made with the same
+#     settings
+for set in random_s201 spider_s202; do
+  int2planner simulate --data "$RUNS/data/cl_$set" --limit 20 --planner int2planner_hybrid \
+    --mode nonreactive --step-budget-s 5 --quiet --out "$RUNS/s5/dev_$set.json"
+  int2planner simulate --data "$RUNS/data/cl_$set" --limit 20 --planner int2planner_hybrid \
+    --planner-option selection=confidence --planner-option candidates=3 \
+    --mode nonreactive --step-budget-s 5 --quiet --out "$RUNS/s5/dev_${set}_confidence.json"
+done
+OMP_NUM_THREADS=1 python benchmarks/bench_hybrid.py --data "$RUNS/data/cl_grid_s9" --scenarios 3 --steps 10
+python scripts/table1.py --data "$RUNS/data/bench_mixed" --val benchmarks/splits/val.json \
+  --hard benchmarks/splits/hard.json --out "$RUNS/s5/t1" --workers 2 \
+  --planners log_replay idm pdm_closed int2planner int2planner_hybrid
