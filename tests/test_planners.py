@@ -178,7 +178,9 @@ def test_registry_names_and_errors():
 
 
 def test_planner_options_set_config_fields_by_name_and_type():
-    from int2planner.planners.registry import parse_options, planner_config
+    from int2planner.planners.registry import _type_name, parse_options, planner_config
+
+    assert _type_name(int) == _type_name("int") == "int"  # with or without postponed annotations
 
     opts = parse_options(["selection=confidence", "candidates = 3", "remove_start_delay=false"])
     cfg = planner_config("int2planner_hybrid", opts)
@@ -194,6 +196,8 @@ def test_planner_options_set_config_fields_by_name_and_type():
         planner_config("int2planner_hybrid", {"candidates": "many"})
     with pytest.raises(InputError, match="planner idm has no settings"):
         make_planner("idm", options={"a": "1"})
+    with pytest.raises(InputError, match="unknown planner"):  # the name is checked first
+        make_planner("nope", options={"a": "1"})
     with pytest.raises(InputError, match="expected KEY=VALUE"):
         parse_options(["selection"])
 

@@ -74,7 +74,7 @@ def _int2planner_hybrid(
     return Int2PlannerHybrid(model, config)  # type: ignore[arg-type]
 
 
-PLANNERS: dict[str, Callable[[Path | None], Planner]] = {
+PLANNERS: dict[str, Callable[..., Planner]] = {  # (checkpoint) or, for CONFIGURABLE, (checkpoint, config=)
     "log_replay": _log_replay,
     "constant_velocity": _constant_velocity,
     "idm": _idm,
@@ -101,6 +101,11 @@ def _as_bool(text: str) -> bool:
     raise ValueError(f"{text!r} is not a boolean (true/false)")
 
 
+def _type_name(annotation: Any) -> str:
+    """``"int"`` for ``int`` or the string ``"int"`` (modules with postponed annotations)."""
+    return annotation if isinstance(annotation, str) else getattr(annotation, "__name__", "")
+
+
 def planner_config(name: str, options: Mapping[str, str]) -> Any:
     """The config dataclass of planner ``name`` with ``options`` (field name -> text) set, each
     converted to its field's type (int, float, str or bool). Raises :class:`InputError` for a
@@ -115,10 +120,10 @@ def planner_config(name: str, options: Mapping[str, str]) -> Any:
     values: dict[str, Any] = {}
     for key, text in options.items():
         f = fields.get(key)
-        kind = str(f.type) if f is not None else ""
+        kind = _type_name(f.type) if f is not None else ""
         parse = _as_bool if kind == "bool" else _SCALARS.get(kind)
         if parse is None:
-            settable = sorted(k for k, v in fields.items() if str(v.type) in (*_SCALARS, "bool"))
+            settable = sorted(k for k, v in fields.items() if _type_name(v.type) in (*_SCALARS, "bool"))
             raise InputError(f"--planner-option {key}: not a setting of {name}; valid: {', '.join(settable)}")
         try:
             values[key] = parse(text)
@@ -207,7 +212,6 @@ def make_planner(
     Raises :class:`InputError` for unknown names (listing the valid ones), for a checkpoint
     given to a rule-based planner and for a missing checkpoint.
     """
-    config = planner_config(name, options) if options else None
     if runtime != "torch" or onnx is not None:
         if name not in LEARNED:
             flag = f"--runtime {runtime}" if runtime != "torch" else "--onnx"
@@ -216,9 +220,13 @@ def make_planner(
             )
         ck, ox = None if checkpoint is None else Path(checkpoint), None if onnx is None else Path(onnx)
         if name == "int2planner_hybrid":
-            return _int2planner_hybrid(ck, runtime, ox, config)
+            return _int2planner_hybrid(ck, runtime, ox, planner_config(name, options) if options else None)
+        if options:
+            planner_config(name, options)  # raises: the pure network has no settings
         return _int2planner(ck, runtime, ox)
     if ":" in name:
+        if options:
+            planner_config(name, options)  # raises: a user's planner takes no --planner-option
         return load_user_planner(name, checkpoint)
     if name not in PLANNERS:
         raise InputError(
@@ -227,10 +235,6 @@ def make_planner(
     if checkpoint is not None and name not in LEARNED:
         raise InputError(f"--checkpoint: planner {name} takes no checkpoint")
     ck = None if checkpoint is None else Path(checkpoint)
-    if config is not None:
-        return (
-            _int2planner_hybrid(ck, config=config)
-            if name == "int2planner_hybrid"
-            else _pdm_closed(ck, config)
-        )
+    if options:
+        return PLANNERS[name](ck, config=planner_config(name, options))
     return PLANNERS[name](ck)
